@@ -1,0 +1,537 @@
+"""The dataset on disk: generate balanced scene groups, label, render, split, index.
+
+Layout of a dataset folder DIR (docs/dataset.md):
+
+    DIR/index.parquet           one row per scene (written last, atomically)
+    DIR/dataset.json            the dataset card: parameters, versions, counts, command
+    DIR/images/<group>/<scene_id>.png
+    DIR/masks/<group>/<scene_id>.png    (with mask=True)
+    DIR/work/config.json        the parameters a resumed run must match
+    DIR/work/<group>.jsonl      one line per candidate scene, in candidate order
+
+Each candidate's randomness comes from (seed, group, index) alone and candidates are decided
+strictly in index order, so the dataset is the same, byte for byte, whatever the number of
+workers. A killed run, rerun with the same arguments, replays the ledger and goes on.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import sys
+import time
+from collections import deque
+from collections.abc import Callable, Iterator
+from concurrent.futures import Executor, ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from . import __version__
+from .physics import PhysicsParams, SimResult, is_fragile, simulate
+from .rendering import DEFAULT_SIZE, render
+from .scenes import GROUPS, Group, Scene, TowerParams, block_rng, parse_group, sample_tower, scene_from_dict
+
+
+class DatasetError(ValueError):
+    """Bad arguments or a folder that cannot hold this dataset."""
+
+
+@dataclass(frozen=True)
+class GenerateConfig:
+    """Everything that decides a dataset's bytes (the output folder and worker count do not)."""
+
+    groups: tuple[str, ...] = tuple(g.name for g in GROUPS)
+    per_group: int = 100
+    size: int = DEFAULT_SIZE
+    seed: int = 0
+    balanced: bool = True
+    mask: bool = False
+    nudges: int = 1
+    tower: TowerParams = field(default_factory=TowerParams)
+    physics: PhysicsParams = field(default_factory=PhysicsParams)
+
+    def identity(self) -> dict[str, Any]:
+        """The parameters a resumed run must share (each group has its own ledger)."""
+        d = asdict(self)
+        d.pop("groups")
+        return d
+
+
+@dataclass(frozen=True)
+class SceneTask:
+    group: str
+    index: int
+    seed: int
+    size: int
+    mask: bool
+    nudges: int
+    tower: TowerParams
+    physics: PhysicsParams
+
+
+@dataclass
+class SceneOutcome:
+    """One candidate, made: what the client needs to decide, record and write it."""
+
+    group: str
+    index: int
+    scene: Scene
+    sim: SimResult
+    png: bytes
+    mask_png: bytes | None
+    seconds: float
+
+    @property
+    def scene_id(self) -> str:
+        return scene_id(self.group, self.index)
+
+
+def scene_id(group: str, index: int) -> str:
+    return f"{group}-{index:06d}"
+
+
+def make_scene(task: SceneTask) -> SceneOutcome:
+    """Sample, simulate, check fragility and render one candidate: the unit of work that
+    local workers and cluster workers alike run."""
+    t0 = time.perf_counter()
+    group = parse_group(task.group)
+    rng = block_rng(task.seed, group, task.index)
+    scene = sample_tower(group, rng, task.tower)
+    scene.meta.update({"group": task.group, "index": task.index, "seed": task.seed})
+    sim = simulate(scene, task.physics)
+    if task.nudges:
+        sim.fragile = is_fragile(scene, sim.stable, rng, task.physics, nudges=task.nudges)
+    pic = render(scene, task.size)
+    return SceneOutcome(
+        task.group,
+        task.index,
+        scene,
+        sim,
+        pic.png(),
+        pic.mask_png() if task.mask else None,
+        time.perf_counter() - t0,
+    )
+
+
+# --- running tasks in order -----------------------------------------------------------------
+
+
+def ordered_results(
+    submit: Callable[[SceneTask], Any], tasks: Iterator[SceneTask], window: int
+) -> Iterator[SceneOutcome]:
+    """Yield outcomes in task order, keeping ``window`` tasks in flight.
+
+    ``submit`` returns a future with ``.result()`` (concurrent.futures and dask alike), so the
+    consumer can stop the stream at any point and at most ``window`` results wait in memory.
+    """
+    pending: deque[Any] = deque()
+    for task in tasks:
+        pending.append(submit(task))
+        if len(pending) >= window:
+            yield pending.popleft().result()
+    while pending:
+        yield pending.popleft().result()
+
+
+class _Inline:
+    """A stand-in for an executor that runs each task at once, in this process."""
+
+    class _Done:
+        def __init__(self, value: Any) -> None:
+            self.value = value
+
+        def result(self) -> Any:
+            return self.value
+
+    def submit(self, fn: Callable[..., Any], *args: Any) -> Any:
+        return self._Done(fn(*args))
+
+
+# --- the ledger -----------------------------------------------------------------------------
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_bytes(data)
+    tmp.replace(path)
+
+
+def _read_ledger(path: Path) -> list[dict[str, Any]]:
+    """The complete lines of a ledger; a torn last line (a killed run) is cut off."""
+    if not path.exists():
+        return []
+    rows, good = [], 0
+    with path.open("rb") as f:
+        for line in f:
+            if not line.endswith(b"\n"):
+                break
+            try:
+                row = json.loads(line)
+            except json.JSONDecodeError:
+                break
+            if row["index"] != len(rows):
+                break
+            rows.append(row)
+            good += len(line)
+    if good != path.stat().st_size:
+        with path.open("r+b") as f:
+            f.truncate(good)
+    return rows
+
+
+def _ledger_row(outcome: SceneOutcome, accepted: bool, image: str | None, mask: str | None) -> dict[str, Any]:
+    return {
+        "index": outcome.index,
+        "scene_id": outcome.scene_id,
+        "accepted": accepted,
+        "stable": outcome.sim.stable,
+        "image": image,
+        "mask": mask,
+        "scene": outcome.scene.to_dict(),
+        "sim": outcome.sim.to_dict(),
+        "seconds": round(outcome.seconds, 4),
+    }
+
+
+# --- generation -----------------------------------------------------------------------------
+
+
+def _check_args(config: GenerateConfig, out: Path) -> None:
+    for name in config.groups:
+        try:
+            parse_group(name)
+        except ValueError as e:
+            raise DatasetError(str(e)) from None
+    if config.per_group < 1:
+        raise DatasetError(f"--per-group must be at least 1 (got {config.per_group})")
+    if config.balanced and config.per_group < 2:
+        raise DatasetError("--per-group must be at least 2 for a balanced dataset (or use --natural)")
+    if not 16 <= config.size <= 2048:
+        raise DatasetError(f"--size must be 16 to 2048 px (got {config.size})")
+    if config.nudges < 0:
+        raise DatasetError(f"--nudges must be 0 or more (got {config.nudges})")
+    try:
+        (out / "work").mkdir(parents=True, exist_ok=True)
+        probe = out / "work" / f".probe-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        raise DatasetError(f"cannot write to {out}: {e.strerror}") from None
+
+
+def _claim(out: Path, config: GenerateConfig) -> None:
+    """Record the parameters, or check that a folder being resumed was made with the same."""
+    path = out / "work" / "config.json"
+    mine = json.loads(json.dumps(config.identity()))
+    if path.exists():
+        theirs = json.loads(path.read_text())
+        if theirs != mine:
+            diff = sorted(k for k in set(theirs) | set(mine) if theirs.get(k) != mine.get(k))
+            raise DatasetError(
+                f"{out} holds a dataset made with other parameters ({', '.join(diff)} differ); "
+                "rerun with the same arguments or choose another --out"
+            )
+    else:
+        _atomic_write(path, json.dumps(mine, indent=2).encode())
+
+
+def _targets(config: GenerateConfig) -> tuple[int, int]:
+    stable = config.per_group // 2
+    return stable, config.per_group - stable
+
+
+def _wanted(rows: list[dict[str, Any]], config: GenerateConfig) -> tuple[int, int, int]:
+    """(stable still wanted, unstable still wanted, accepted so far) after replaying ``rows``."""
+    need_s, need_u = _targets(config)
+    accepted = 0
+    for row in rows:
+        if row["accepted"] and accepted < config.per_group:
+            accepted += 1
+            if row["stable"]:
+                need_s -= 1
+            else:
+                need_u -= 1
+    return need_s, need_u, accepted
+
+
+def _accepts(stable: bool, need_s: int, need_u: int, accepted: int, config: GenerateConfig) -> bool:
+    if accepted >= config.per_group:
+        return False
+    if not config.balanced:
+        return True
+    return need_s > 0 if stable else need_u > 0
+
+
+def generate(
+    out: str | Path,
+    config: GenerateConfig = GenerateConfig(),
+    *,
+    workers: int | None = None,
+    executor: Executor | Any | None = None,
+    progress: bool = True,
+    command: str | None = None,
+) -> Path:
+    """Make (or finish) the dataset in ``out`` and return the path of its index.
+
+    ``executor`` is anything with ``submit(fn, arg)`` returning a future (a dask Client works);
+    by default a process pool of ``workers`` (all cores) runs the scenes.
+    """
+    from tqdm.auto import tqdm
+
+    out = Path(out)
+    _check_args(config, out)
+    _claim(out, config)
+    workers = workers or os.cpu_count() or 1
+    own_pool = None
+    if executor is None:
+        executor = _Inline() if workers == 1 else ProcessPoolExecutor(workers)
+        own_pool = executor if workers > 1 else None
+    window = max(4, 4 * workers)
+    started = time.time()
+    try:
+        ledgers = {g: _read_ledger(out / "work" / f"{g}.jsonl") for g in config.groups}
+        done = sum(min(_wanted(r, config)[2], config.per_group) for r in ledgers.values())
+        bar = tqdm(
+            total=len(config.groups) * config.per_group,
+            initial=done,
+            desc="scenes",
+            unit="scene",
+            disable=not progress,
+        )
+        for group in config.groups:
+            _generate_group(out, group, config, ledgers[group], executor, window, bar)
+        bar.close()
+    finally:
+        if own_pool is not None:
+            own_pool.shutdown(cancel_futures=True)
+    return write_index(out, config, command=command, seconds=time.time() - started)
+
+
+def _generate_group(
+    out: Path,
+    group: str,
+    config: GenerateConfig,
+    rows: list[dict[str, Any]],
+    executor: Any,
+    window: int,
+    bar: Any,
+) -> None:
+    need_s, need_u, accepted = _wanted(rows, config)
+    if accepted >= config.per_group:
+        return
+    ledger = (out / "work" / f"{group}.jsonl").open("ab")
+    tasks = (
+        SceneTask(group, k, config.seed, config.size, config.mask, config.nudges, config.tower, config.physics)
+        for k in _count(len(rows))
+    )
+    stream = ordered_results(lambda t: executor.submit(make_scene, t), tasks, window)
+    try:
+        for outcome in stream:
+            ok = _accepts(outcome.sim.stable, need_s, need_u, accepted, config)
+            image = mask = None
+            if ok:
+                image = f"images/{group}/{outcome.scene_id}.png"
+                _atomic_write(out / image, outcome.png)
+                if outcome.mask_png is not None:
+                    mask = f"masks/{group}/{outcome.scene_id}.png"
+                    _atomic_write(out / mask, outcome.mask_png)
+                accepted += 1
+                if outcome.sim.stable:
+                    need_s -= 1
+                else:
+                    need_u -= 1
+                bar.update(1)
+            ledger.write((json.dumps(_ledger_row(outcome, ok, image, mask)) + "\n").encode())
+            ledger.flush()
+            if accepted >= config.per_group:
+                break
+            if outcome.index > 200 * config.per_group + 1000:
+                raise DatasetError(f"{group}: fewer than 1 in 200 candidates fit the balance; giving up")
+    finally:
+        stream.close()
+        ledger.close()
+
+
+def _count(start: int) -> Iterator[int]:
+    k = start
+    while True:
+        yield k
+        k += 1
+
+
+# --- the index and the card -----------------------------------------------------------------
+
+
+def _split(rows: list[dict[str, Any]], seed: int, group: str) -> dict[str, str]:
+    """Half train, half test, balanced by label within each half, fixed by the seed."""
+    rng = np.random.default_rng([seed, GROUPS.index(parse_group(group)), 7919])
+    split: dict[str, str] = {}
+    for label in (True, False):
+        ids = sorted(r["scene_id"] for r in rows if r["stable"] == label)
+        order = rng.permutation(len(ids))
+        for rank, k in enumerate(order):
+            split[ids[k]] = "train" if rank < (len(ids) + 1) // 2 else "test"
+    return split
+
+
+def _index_rows(group: str, rows: list[dict[str, Any]], config: GenerateConfig) -> list[dict[str, Any]]:
+    taken = [r for r in rows if r["accepted"]][: config.per_group]
+    split = _split(taken, config.seed, group)
+    g = parse_group(group)
+    out = []
+    for r in taken:
+        sim = r["sim"]
+        lo, hi = scene_from_dict(r["scene"]).bounds()
+        out.append(
+            {
+                "scene_id": r["scene_id"],
+                "group": group,
+                "n_blocks": g.n_blocks,
+                "depth": g.depth,
+                "sizes": g.sizes,
+                "split": split[r["scene_id"]],
+                "stable": bool(r["stable"]),
+                "image": r["image"],
+                "mask": r["mask"],
+                "candidate": r["index"],
+                "height": float(hi[2]),
+                "n_moved": sim["n_moved"],
+                "max_displacement": sim["max_displacement"],
+                "fragile": sim["fragile"],
+                "moved": sim["moved"],
+                "displacement": sim["displacement"],
+                "rotation": sim["rotation"],
+                "first_exceeded": sim["first_exceeded"],
+                "final_positions": json.dumps(sim["final_positions"]),
+                "final_orientations": json.dumps(sim["final_orientations"]),
+                "scene": json.dumps(r["scene"]),
+            }
+        )
+    return out
+
+
+def write_index(out: Path, config: GenerateConfig, *, command: str | None = None, seconds: float = 0.0) -> Path:
+    """Write index.parquet and dataset.json from the ledgers (atomically, last)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+    from ._bullet import pb as pybullet
+
+    records, groups_card = [], {}
+    for group in config.groups:
+        rows = _read_ledger(out / "work" / f"{group}.jsonl")
+        index_rows = _index_rows(group, rows, config)
+        if len(index_rows) < config.per_group:
+            raise DatasetError(f"{group}: only {len(index_rows)} of {config.per_group} scenes are made")
+        last = max(r["candidate"] for r in index_rows)
+        considered = [r for r in rows if r["index"] <= last]
+        frag = [r["fragile"] for r in index_rows if r["fragile"] is not None]
+        groups_card[group] = {
+            "scenes": len(index_rows),
+            "stable": sum(r["stable"] for r in index_rows),
+            "train": sum(r["split"] == "train" for r in index_rows),
+            "test": sum(r["split"] == "test" for r in index_rows),
+            "candidates": len(considered),
+            "acceptance_rate": round(len(index_rows) / len(considered), 4),
+            "natural_stable_rate": round(sum(r["stable"] for r in considered) / len(considered), 4),
+            "fragile_rate": round(sum(frag) / len(frag), 4) if frag else None,
+            "seconds_per_candidate": round(float(np.mean([r["seconds"] for r in considered])), 4),
+        }
+        records.extend(index_rows)
+    df = pd.DataFrame.from_records(records)
+    buf = pa.BufferOutputStream()
+    pq.write_table(pa.Table.from_pandas(df, preserve_index=False), buf)
+    _atomic_write(out / "index.parquet", buf.getvalue().to_pybytes())
+    card = {
+        "name": out.name,
+        "made_by": f"teeter {__version__}",
+        "command": command or _command_for(config, out),
+        "parameters": json.loads(json.dumps(asdict(config))),
+        "versions": {
+            "teeter": __version__,
+            "python": platform.python_version(),
+            "pybullet": getattr(pybullet, "__version__", None) or _dist_version("pybullet"),
+            "numpy": np.__version__,
+            "pandas": pd.__version__,
+            "pyarrow": pa.__version__,
+        },
+        "counts": {
+            "scenes": len(df),
+            "stable": int(df["stable"].sum()),
+            "train": int((df["split"] == "train").sum()),
+            "test": int((df["split"] == "test").sum()),
+        },
+        "base_rate_stable": round(float(df["stable"].mean()), 4),
+        "groups": groups_card,
+        "seconds_last_run": round(seconds, 1),
+    }
+    _atomic_write(out / "dataset.json", (json.dumps(card, indent=2) + "\n").encode())
+    return out / "index.parquet"
+
+
+def _dist_version(name: str) -> str | None:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version(name)
+    except PackageNotFoundError:
+        return None
+
+
+def _command_for(config: GenerateConfig, out: Path) -> str:
+    parts = ["teeter", "generate", "--out", str(out)]
+    all_groups = tuple(g.name for g in GROUPS)
+    parts += ["--groups", "all" if config.groups == all_groups else ",".join(config.groups)]
+    parts += ["--per-group", str(config.per_group), "--size", str(config.size), "--seed", str(config.seed)]
+    if not config.balanced:
+        parts.append("--natural")
+    if config.mask:
+        parts.append("--mask")
+    if config.nudges != 1:
+        parts += ["--nudges", str(config.nudges)]
+    return " ".join(parts)
+
+
+# --- reading a dataset ----------------------------------------------------------------------
+
+
+def load_index(data: str | Path) -> pd.DataFrame:
+    """The index of a dataset folder as a DataFrame; DatasetError if there is none."""
+    path = Path(data) / "index.parquet"
+    if not path.exists():
+        raise DatasetError(f"{data} has no index.parquet; make one with: teeter generate --out {data}")
+    return pd.read_parquet(path)
+
+
+def load_card(data: str | Path) -> dict[str, Any]:
+    return json.loads((Path(data) / "dataset.json").read_text())
+
+
+def get_scene(data: str | Path, scene_id: str) -> Scene:
+    """The stored geometry of one scene of a dataset."""
+    df = load_index(data)
+    row = df[df["scene_id"] == scene_id]
+    if row.empty:
+        some = ", ".join(df["scene_id"].head(3))
+        raise DatasetError(f"no scene {scene_id!r} in {data} (ids look like {some}, ...)")
+    return scene_from_dict(json.loads(row.iloc[0]["scene"]))
+
+
+def get_sim(data: str | Path, scene_id: str) -> dict[str, Any]:
+    """The stored physics record of one scene (final state included)."""
+    row = load_index(data).set_index("scene_id").loc[scene_id]
+    return {
+        "stable": bool(row["stable"]),
+        "n_moved": int(row["n_moved"]),
+        "final_positions": json.loads(row["final_positions"]),
+        "final_orientations": json.loads(row["final_orientations"]),
+    }
+
+
+def python_command() -> str:
+    return " ".join([Path(sys.argv[0]).name, *sys.argv[1:]])

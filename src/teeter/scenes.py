@@ -1,0 +1,332 @@
+"""Block towers: the scene record, the 16 scene groups, the generator and the scene file.
+
+World frame: z up, ground plane z = 0, the camera looks along +y, so the image plane is x-z.
+A block is a cuboid with full extents ``size`` along its own axes, centre ``position`` and
+unit quaternion ``orientation`` in (x, y, z, w) order, as pybullet uses.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+UNI_SIZE = (0.2, 0.2, 0.6)
+"""Battaglia et al.'s block: 0.2 m x 0.2 m x 0.6 m."""
+
+BLOCK_COUNTS = (4, 6, 10, 14)
+DEPTHS = ("2D", "3D")
+SIZINGS = ("Uni", "NonUni")
+CONTACT_TOL = 1e-6
+"""Two boxes interpenetrate when they overlap by more than this along every separating axis (m)."""
+
+
+class SceneError(ValueError):
+    """A scene that is malformed or physically impossible at t = 0; the message names the block."""
+
+
+@dataclass(frozen=True)
+class Block:
+    size: tuple[float, float, float]
+    position: tuple[float, float, float]
+    orientation: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)
+
+    def rotation(self) -> np.ndarray:
+        """3x3 rotation matrix whose columns are the block's axes in the world frame."""
+        x, y, z, w = self.orientation
+        return np.array(
+            [
+                [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+            ]
+        )
+
+    def corners(self) -> np.ndarray:
+        """The 8 corners in the world frame, shape (8, 3)."""
+        half = np.asarray(self.size) / 2
+        signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+        return np.asarray(self.position) + (signs * half) @ self.rotation().T
+
+    @property
+    def volume(self) -> float:
+        return float(np.prod(self.size))
+
+
+@dataclass
+class Scene:
+    """A tower at t = 0. ``meta`` carries the generator's provenance (group, seed, index)."""
+
+    blocks: list[Block]
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {
+            "blocks": [
+                {k: [float(v) for v in vals] for k, vals in asdict(b).items()} for b in self.blocks
+            ]
+        }
+        if self.meta:
+            out["meta"] = self.meta
+        return out
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2)
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Axis-aligned bounding box (min corner, max corner) of all blocks."""
+        pts = np.concatenate([b.corners() for b in self.blocks])
+        return pts.min(axis=0), pts.max(axis=0)
+
+
+@dataclass(frozen=True)
+class Group:
+    """One of the paper's scene groups, e.g. ``10B-2D-Uni``."""
+
+    n_blocks: int
+    depth: str
+    sizes: str
+
+    @property
+    def name(self) -> str:
+        return f"{self.n_blocks}B-{self.depth}-{self.sizes}"
+
+    def __str__(self) -> str:
+        return self.name
+
+
+GROUPS: tuple[Group, ...] = tuple(
+    Group(n, d, s) for n in BLOCK_COUNTS for d in DEPTHS for s in SIZINGS
+)
+GROUP_NAMES: tuple[str, ...] = tuple(g.name for g in GROUPS)
+
+
+def parse_group(name: str) -> Group:
+    """The group called ``name``; a ValueError listing the valid names otherwise."""
+    for g in GROUPS:
+        if g.name == name.strip():
+            return g
+    raise ValueError(f"unknown scene group {name!r}; valid groups: {', '.join(GROUP_NAMES)}")
+
+
+def parse_groups(spec: str | list[str] | None) -> list[Group]:
+    """``all`` (or None), a comma-separated string or a list of group names."""
+    if spec is None or spec == "all" or spec == ["all"]:
+        return list(GROUPS)
+    names = spec.split(",") if isinstance(spec, str) else list(spec)
+    groups = [parse_group(n) for n in names if n.strip()]
+    if not groups:
+        raise ValueError(f"no scene group given; valid groups: all, {', '.join(GROUP_NAMES)}")
+    return list(dict.fromkeys(groups))
+
+
+# --- geometry -------------------------------------------------------------------------------
+
+
+def boxes_overlap(a: Block, b: Block, tol: float = CONTACT_TOL) -> bool:
+    """Exact oriented-box interpenetration by the separating-axis theorem (15 axes).
+
+    Boxes that only touch (overlap of at most ``tol`` along some axis) do not interpenetrate.
+    """
+    ra, rb = a.rotation(), b.rotation()
+    ha, hb = np.asarray(a.size) / 2, np.asarray(b.size) / 2
+    d = np.asarray(b.position) - np.asarray(a.position)
+    axes = [ra[:, i] for i in range(3)] + [rb[:, i] for i in range(3)]
+    for i in range(3):
+        for j in range(3):
+            c = np.cross(ra[:, i], rb[:, j])
+            n = np.linalg.norm(c)
+            if n > 1e-9:
+                axes.append(c / n)
+    for axis in axes:
+        proj_a = np.sum(ha * np.abs(ra.T @ axis))
+        proj_b = np.sum(hb * np.abs(rb.T @ axis))
+        if abs(d @ axis) >= proj_a + proj_b - tol:
+            return False
+    return True
+
+
+def validate(scene: Scene) -> None:
+    """Raise SceneError naming the first block with a non-positive size, a non-unit quaternion,
+    a corner below the ground, or an interpenetration with another block."""
+    if not scene.blocks:
+        raise SceneError("scene has no blocks")
+    for i, b in enumerate(scene.blocks):
+        if len(b.size) != 3 or len(b.position) != 3 or len(b.orientation) != 4:
+            raise SceneError(f"block {i}: size and position need 3 numbers, orientation 4")
+        if not all(math.isfinite(v) for v in (*b.size, *b.position, *b.orientation)):
+            raise SceneError(f"block {i}: every number must be finite")
+        if min(b.size) <= 0:
+            raise SceneError(f"block {i}: size {list(b.size)} must be positive in every dimension")
+        norm = math.sqrt(sum(q * q for q in b.orientation))
+        if abs(norm - 1) > 1e-6:
+            raise SceneError(
+                f"block {i}: orientation {list(b.orientation)} is not a unit quaternion "
+                f"(norm {norm:.6g}); give [qx, qy, qz, qw] with norm 1"
+            )
+        low = float(b.corners()[:, 2].min())
+        if low < -CONTACT_TOL:
+            raise SceneError(f"block {i}: lies {-low:.4g} m below the ground (z = 0)")
+    for i, a in enumerate(scene.blocks):
+        for j in range(i + 1, len(scene.blocks)):
+            b = scene.blocks[j]
+            reach = (np.linalg.norm(a.size) + np.linalg.norm(b.size)) / 2
+            if np.linalg.norm(np.subtract(a.position, b.position)) > reach:
+                continue
+            if boxes_overlap(a, b):
+                raise SceneError(f"block {j}: interpenetrates block {i}")
+
+
+# --- the scene file -------------------------------------------------------------------------
+
+
+def scene_from_dict(data: Any) -> Scene:
+    """Parse the scene-file form ``{"blocks": [{"size", "position", "orientation"}, ...]}``."""
+    if not isinstance(data, dict) or not isinstance(data.get("blocks"), list):
+        raise SceneError('scene must be a JSON object with a list "blocks"')
+    blocks = []
+    for i, raw in enumerate(data["blocks"]):
+        if not isinstance(raw, dict):
+            raise SceneError(f"block {i}: must be an object with size, position, orientation")
+        try:
+            size = tuple(float(v) for v in raw["size"])
+            pos = tuple(float(v) for v in raw["position"])
+            quat = tuple(float(v) for v in raw.get("orientation", (0, 0, 0, 1)))
+        except KeyError as e:
+            raise SceneError(f"block {i}: missing {e.args[0]!r}") from None
+        except (TypeError, ValueError):
+            raise SceneError(f"block {i}: size, position and orientation must be lists of numbers") from None
+        blocks.append(Block(size, pos, quat))  # type: ignore[arg-type]
+    meta = data.get("meta") if isinstance(data.get("meta"), dict) else {}
+    scene = Scene(blocks, meta)
+    validate(scene)
+    return scene
+
+
+def load_scene(path: str | Path) -> Scene:
+    """Read and validate a scene file; SceneError with a one-line reason if it is not valid."""
+    try:
+        text = Path(path).read_text()
+    except OSError as e:
+        raise SceneError(f"cannot read scene file {path}: {e.strerror}") from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise SceneError(f"{path} is not valid JSON: {e.msg} at line {e.lineno}") from None
+    return scene_from_dict(data)
+
+
+# --- the generator --------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TowerParams:
+    """Knobs of the generative process (documented in docs/generation.md).
+
+    ``size_sigma`` and ``size_delta`` define the NonUni truncated normal N(1, sigma^2) on
+    [1 - delta, 1 + delta]. ``reach`` scales how far a block's centre may sit from the centre of
+    the block it is placed on, in units of that block's half width; values near 1 put centres
+    near edges, where stability hinges on small overhangs. ``p_stand`` and ``p_across`` are the
+    chances that a block stands upright or lies along the viewing direction instead of across it.
+    """
+
+    size_sigma: float = 0.1
+    size_delta: float = 0.2
+    reach: float | None = None
+    """None takes REACH[n_blocks, depth], calibrated so that about half the towers stand."""
+    p_stand: float = 0.1
+    p_across: float = 0.1
+    p_chain: float = 0.75
+    depth_spread: float = 0.8
+
+
+REACH: dict[tuple[int, str], float] = {
+    (4, "2D"): 1.0,
+    (4, "3D"): 1.0,
+    (6, "2D"): 0.75,
+    (6, "3D"): 0.65,
+    (10, "2D"): 0.6,
+    (10, "3D"): 0.38,
+    (14, "2D"): 0.32,
+    (14, "3D"): 0.32,
+}
+"""Default reach per (blocks, depth): measured on 40 Uni towers each to give ~50% stable
+(docs/generation.md), so balancing by rejection wastes few simulations."""
+
+
+def block_rng(seed: int, group: Group, index: int) -> np.random.Generator:
+    """The random stream of one candidate scene, derived from (seed, group, index) alone."""
+    gid = GROUPS.index(group) if group in GROUPS else hash(group.name) % 1000
+    return np.random.default_rng([seed, gid, index])
+
+
+def _truncnorm(rng: np.random.Generator, sigma: float, delta: float) -> float:
+    while True:
+        v = rng.normal(1.0, sigma)
+        if abs(v - 1.0) <= delta:
+            return float(v)
+
+
+def _quat_z90() -> tuple[float, float, float, float]:
+    s = math.sqrt(0.5)
+    return (0.0, 0.0, s, s)
+
+
+def sample_tower(group: Group, rng: np.random.Generator, params: TowerParams = TowerParams()) -> Scene:
+    """Build a tower bottom-up: each block is dropped straight down onto whatever lies beneath it.
+
+    Every block is axis-aligned (yaw 0 or 90 degrees), so at t = 0 blocks touch face to face and
+    never interpenetrate; each rests on the ground or on the highest block under its footprint.
+    """
+    reach = params.reach if params.reach is not None else REACH[group.n_blocks, group.depth]
+    blocks: list[Block] = []
+    footprints: list[tuple[float, float, float, float, float]] = []  # x0, x1, y0, y1, top
+    for i in range(group.n_blocks):
+        dims = list(UNI_SIZE)
+        if group.sizes == "NonUni":
+            for axis in rng.choice(3, size=2, replace=False):
+                dims[axis] *= _truncnorm(rng, params.size_sigma, params.size_delta)
+        u = rng.random()
+        if u < params.p_stand:
+            ext = (dims[0], dims[1], dims[2])
+            quat = (0.0, 0.0, 0.0, 1.0)
+            if rng.random() < 0.5:
+                ext, quat = (dims[1], dims[0], dims[2]), _quat_z90()
+            dims_local = dims
+        elif u < params.p_stand + params.p_across:
+            # long axis along y (the viewing direction): local z becomes world y
+            s = math.sqrt(0.5)
+            quat = (s, 0.0, 0.0, s)
+            ext = (dims[0], dims[2], dims[1])
+            dims_local = dims
+        else:
+            # long axis along x (across the image)
+            s = math.sqrt(0.5)
+            quat = (0.0, s, 0.0, s)
+            ext = (dims[2], dims[1], dims[0])
+            dims_local = dims
+        if i == 0:
+            cx, cy = rng.normal(0, 0.02), 0.0
+        else:
+            anchor = len(blocks) - 1 if rng.random() < params.p_chain else int(rng.integers(len(blocks)))
+            ax0, ax1, ay0, ay1, _ = footprints[anchor]
+            acx, acy = (ax0 + ax1) / 2, (ay0 + ay1) / 2
+            half_a = (ax1 - ax0) / 2
+            cx = acx + rng.uniform(-1, 1) * half_a * reach
+            cy = 0.0
+            if group.depth == "3D":
+                half_ay = (ay1 - ay0) / 2
+                cy = acy + rng.uniform(-1, 1) * half_ay * reach * params.depth_spread
+        x0, x1 = cx - ext[0] / 2, cx + ext[0] / 2
+        y0, y1 = cy - ext[1] / 2, cy + ext[1] / 2
+        base = 0.0
+        for fx0, fx1, fy0, fy1, top in footprints:
+            if min(x1, fx1) - max(x0, fx0) > CONTACT_TOL and min(y1, fy1) - max(y0, fy0) > CONTACT_TOL:
+                base = max(base, top)
+        blocks.append(Block(tuple(dims_local), (cx, cy, base + ext[2] / 2), quat))  # type: ignore[arg-type]
+        footprints.append((x0, x1, y0, y1, base + ext[2]))
+    return Scene(blocks, {"group": group.name})

@@ -1,0 +1,100 @@
+"""Pictures for people: one scene beside its outcome, and a contact sheet per group."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .dataset import get_scene, get_sim, load_index
+from .physics import SimResult, final_scene, simulate
+from .rendering import render
+from .scenes import Block, Scene
+
+
+def show_scene(
+    scene: Scene, out: str | Path, *, sim: SimResult | None = None, size: int = 320, title: str = ""
+) -> Path:
+    """Write a figure of ``scene`` with its label and, when it falls, its state at t = T.
+
+    ``sim`` is simulated here when not given."""
+    sim = sim or simulate(scene)
+    final = None if sim.stable else final_scene(scene, sim)
+    return _outcome_figure(scene, final, sim.n_moved, out, size=size, title=title)
+
+
+def show_dataset_scene(data: str | Path, scene_id: str, out: str | Path, size: int = 320) -> Path:
+    """``show_scene`` for a stored scene, from its stored physics record (no re-simulation)."""
+    scene = get_scene(data, scene_id)
+    rec = get_sim(data, scene_id)
+    final = None
+    if not rec["stable"]:
+        final = Scene(
+            [
+                Block(b.size, tuple(p), tuple(q))  # type: ignore[arg-type]
+                for b, p, q in zip(scene.blocks, rec["final_positions"], rec["final_orientations"])
+            ]
+        )
+    return _outcome_figure(scene, final, rec["n_moved"], out, size=size, title=scene_id)
+
+
+def _outcome_figure(
+    scene: Scene, final: Scene | None, n_moved: int, out: str | Path, *, size: int, title: str
+) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = [("t = 0", render(scene, size).rgb)]
+    if final is not None:
+        panels.append(("t = 2 s", render(final, size, frame=scene).rgb))
+    fig, axes = plt.subplots(1, len(panels), figsize=(3.2 * len(panels), 3.6), squeeze=False)
+    for ax, (name, img) in zip(axes[0], panels):
+        ax.imshow(img)
+        ax.set_title(name, fontsize=10)
+        ax.axis("off")
+    verdict = "STABLE" if final is None else f"UNSTABLE: {n_moved} of {len(scene.blocks)} blocks moved"
+    colour = "#1a7f37" if final is None else "#b42318"
+    fig.suptitle(f"{title}  {verdict}".strip(), fontsize=11, color=colour)
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out
+
+
+def contact_sheets(data: str | Path, out_dir: str | Path, *, per_group: int = 8, size: int | None = None) -> list[Path]:
+    """One PNG per group: its first ``per_group`` scenes (stable and unstable mixed), labelled."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from PIL import Image
+
+    df = load_index(data)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for group, rows in df.groupby("group", sort=False):
+        rows = rows.sort_values("candidate").head(per_group)
+        cols = min(len(rows), 8)
+        nrow = int(np.ceil(len(rows) / cols))
+        fig, axes = plt.subplots(nrow, cols, figsize=(1.8 * cols, 2.0 * nrow), squeeze=False)
+        for ax in axes.ravel():
+            ax.axis("off")
+        for ax, (_, r) in zip(axes.ravel(), rows.iterrows()):
+            img = Image.open(Path(data) / r["image"]).convert("RGB")
+            if size:
+                img = img.resize((size, size))
+            ax.imshow(np.asarray(img))
+            ok = bool(r["stable"])
+            ax.set_title("stable" if ok else "falls", fontsize=8, color="#1a7f37" if ok else "#b42318")
+        fig.suptitle(str(group), fontsize=11)
+        fig.tight_layout()
+        path = out_dir / f"{group}.png"
+        fig.savefig(path, dpi=100)
+        plt.close(fig)
+        paths.append(path)
+    return paths
