@@ -372,11 +372,15 @@ def _split(rows: list[dict[str, Any]], seed: int, group: str) -> dict[str, str]:
     """Half train, half test, balanced by label within each half, fixed by the seed."""
     rng = np.random.default_rng([seed, GROUPS.index(parse_group(group)), 7919])
     split: dict[str, str] = {}
+    extra_to_train = True
     for label in (True, False):
         ids = sorted(r["scene_id"] for r in rows if r["stable"] == label)
-        order = rng.permutation(len(ids))
-        for rank, k in enumerate(order):
-            split[ids[k]] = "train" if rank < (len(ids) + 1) // 2 else "test"
+        n_train = len(ids) // 2
+        if len(ids) % 2:
+            n_train += extra_to_train
+            extra_to_train = not extra_to_train
+        for rank, k in enumerate(rng.permutation(len(ids))):
+            split[ids[k]] = "train" if rank < n_train else "test"
     return split
 
 

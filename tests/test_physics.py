@@ -1,0 +1,101 @@
+"""Classic statics through real Bullet: what must stand stands, what must fall falls."""
+
+import math
+
+import numpy as np
+import pytest
+
+from teeter.physics import PhysicsParams, is_fragile, nudged, simulate
+from teeter.scenes import Block, Scene, boxes_overlap
+
+LYING = (0.0, math.sqrt(0.5), 0.0, math.sqrt(0.5))
+"""Long axis along x: a 0.6 m wide, 0.2 m tall plank across the image."""
+UNI = (0.2, 0.2, 0.6)
+
+
+def plank(x: float, level: int, y: float = 0.0) -> Block:
+    return Block(UNI, (x, y, 0.1 + 0.2 * level), LYING)
+
+
+def stack(xs: list[float]) -> Scene:
+    return Scene([plank(x, i) for i, x in enumerate(xs)])
+
+
+def harmonic(n: int, scale: float) -> Scene:
+    """n planks whose overhangs L/2, L/4, L/6, ... (from the top) are scaled by ``scale``."""
+    xs = [0.0]
+    for i in range(n - 1, 0, -1):
+        xs.append(xs[-1] + scale * 0.6 / (2 * i))
+    return stack(xs)
+
+
+def test_single_block_stands():
+    result = simulate(Scene([Block(UNI, (0, 0, 0.3))]))
+    assert result.stable
+    assert result.moved == []
+    assert result.max_displacement < 1e-3
+
+
+def test_aligned_column_of_ten_lying_blocks_stands():
+    result = simulate(stack([0.0] * 10))
+    assert result.stable, result.max_displacement
+
+
+@pytest.mark.parametrize("offset, stands", [(0.25, True), (0.35, False)])
+def test_top_block_falls_exactly_when_its_centre_is_beyond_the_edge(offset, stands):
+    result = simulate(stack([0.0, offset]))
+    assert result.stable is stands
+    if not stands:
+        assert result.moved == [1]
+        assert result.first_exceeded[1] is not None and result.first_exceeded[0] is None
+
+
+@pytest.mark.parametrize("scale, stands", [(0.9, True), (1.1, False)])
+def test_harmonic_overhang_inside_stands_and_beyond_falls(scale, stands):
+    assert simulate(harmonic(4, scale)).stable is stands
+
+
+def test_counterweight_saves_a_cantilever():
+    # a plank on a 0.2 m wide post, its centre 5 cm past the post's edge, tips over; an upright
+    # block on its far end brings the joint centre of mass 5 cm inside the edge and holds it
+    support = Block(UNI, (0.0, 0.0, 0.3))
+    beam = Block(UNI, (0.15, 0.0, 0.7), LYING)
+    weight = Block(UNI, (-0.05, 0.0, 1.1))
+    assert not simulate(Scene([support, beam])).stable
+    assert simulate(Scene([support, beam, weight])).stable
+
+
+def test_label_only_run_gives_the_full_runs_label_and_stops_early_on_falls():
+    falls = stack([0.0, 0.4, 0.7])
+    full, quick = simulate(falls), simulate(falls, label_only=True)
+    assert quick.stable == full.stable is False
+    assert quick.early_exit and quick.simulated_time < full.simulated_time
+    stands = stack([0.0, 0.1])
+    assert simulate(stands, label_only=True).stable == simulate(stands).stable is True
+
+
+def test_same_scene_same_result_whatever_ran_before():
+    scene = harmonic(5, 1.0)
+    first = simulate(scene)
+    simulate(stack([0.0, 0.5, 0.9]))
+    again = simulate(scene)
+    assert again.final_positions == first.final_positions
+
+
+def test_tau_decides_what_counts_as_moving():
+    tilt = stack([0.0, 0.35])
+    assert simulate(tilt, PhysicsParams(tau=0.01)).moved == [1]
+    assert simulate(tilt, PhysicsParams(tau=100.0)).stable
+
+
+def test_nudges_stay_free_of_interpenetration_and_flag_a_knife_edge_tower():
+    rng = np.random.default_rng(0)
+    side_by_side = Scene([Block(UNI, (0, 0, 0.3)), Block(UNI, (0.2, 0, 0.3))])
+    moved = nudged(side_by_side, rng)
+    assert not boxes_overlap(*moved.blocks)
+    assert moved.blocks != side_by_side.blocks
+    # the top plank's centre sits 0.5 mm inside the edge: a 1 mm nudge may tip it either way
+    edge = stack([0.0, 0.2995])
+    robust = stack([0.0, 0.05])
+    assert is_fragile(edge, simulate(edge).stable, np.random.default_rng(1), nudges=12)
+    assert not is_fragile(robust, True, np.random.default_rng(1), nudges=2)
