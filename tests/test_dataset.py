@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+from PIL import Image
 
 from teeter.dataset import DatasetError, GenerateConfig, generate, get_scene, load_card, load_index
 
@@ -157,3 +158,17 @@ def test_scene_and_render_commands_reproduce_the_dataset_image(one_worker, tmp_p
     assert json.loads(sim.stdout)["stable"] == bool(row["stable"])
     missing = run_cli("scene", str(one_worker), "nope")
     assert missing.returncode == 2 and "no scene 'nope'" in missing.stderr
+
+
+def test_show_and_sheet_write_pictures_people_can_open(one_worker, tmp_path):
+    df = load_index(one_worker)
+    falls = df[~df["stable"]].iloc[0]["scene_id"]
+    shown = run_cli("show", str(one_worker), falls, "--out", str(tmp_path / "falls.png"))
+    assert shown.returncode == 0, shown.stderr
+    wide = Image.open(tmp_path / "falls.png")
+    stands = df[df["stable"]].iloc[0]["scene_id"]
+    run_cli("show", str(one_worker), stands, "--out", str(tmp_path / "stands.png"))
+    assert wide.size[0] > Image.open(tmp_path / "stands.png").size[0]  # falls: before and after
+    sheets = run_cli("sheet", str(one_worker), "--out", str(tmp_path / "sheets"))
+    assert sheets.returncode == 0, sheets.stderr
+    assert sorted(p.name for p in (tmp_path / "sheets").glob("*.png")) == sorted(f"{g}.png" for g in GROUPS)

@@ -240,22 +240,24 @@ class TowerParams:
     """None takes REACH[n_blocks, depth], calibrated so that about half the towers stand."""
     p_stand: float = 0.1
     p_across: float = 0.1
-    p_chain: float = 0.75
+    p_chain: float | None = None
+    """Chance that a block goes on the previous one rather than on any earlier block; None takes
+    0.75 for 2D and 0.45 for 3D, so 3D towers branch into layers that occlude each other."""
     depth_spread: float = 0.8
 
 
 REACH: dict[tuple[int, str], float] = {
-    (4, "2D"): 1.0,
-    (4, "3D"): 1.0,
-    (6, "2D"): 0.75,
-    (6, "3D"): 0.65,
-    (10, "2D"): 0.6,
-    (10, "3D"): 0.38,
-    (14, "2D"): 0.32,
-    (14, "3D"): 0.32,
+    (4, "2D"): 1.1,
+    (4, "3D"): 1.1,
+    (6, "2D"): 1.0,
+    (6, "3D"): 0.85,
+    (10, "2D"): 0.58,
+    (10, "3D"): 0.45,
+    (14, "2D"): 0.42,
+    (14, "3D"): 0.34,
 }
-"""Default reach per (blocks, depth): measured on 40 Uni towers each to give ~50% stable
-(docs/generation.md), so balancing by rejection wastes few simulations."""
+"""Default reach per (blocks, depth), read off a sweep of 60 towers each (Uni and NonUni) so that
+about half stand (docs/generation.md): balancing by rejection then wastes few simulations."""
 
 
 def block_rng(seed: int, group: Group, index: int) -> np.random.Generator:
@@ -283,6 +285,7 @@ def sample_tower(group: Group, rng: np.random.Generator, params: TowerParams = T
     never interpenetrate; each rests on the ground or on the highest block under its footprint.
     """
     reach = params.reach if params.reach is not None else REACH[group.n_blocks, group.depth]
+    p_chain = params.p_chain if params.p_chain is not None else (0.75 if group.depth == "2D" else 0.45)
     blocks: list[Block] = []
     footprints: list[tuple[float, float, float, float, float]] = []  # x0, x1, y0, y1, top
     for i in range(group.n_blocks):
@@ -312,7 +315,7 @@ def sample_tower(group: Group, rng: np.random.Generator, params: TowerParams = T
         if i == 0:
             cx, cy = rng.normal(0, 0.02), 0.0
         else:
-            anchor = len(blocks) - 1 if rng.random() < params.p_chain else int(rng.integers(len(blocks)))
+            anchor = len(blocks) - 1 if rng.random() < p_chain else int(rng.integers(len(blocks)))
             ax0, ax1, ay0, ay1, _ = footprints[anchor]
             acx, acy = (ax0 + ax1) / 2, (ay0 + ay1) / 2
             half_a = (ax1 - ax0) / 2
