@@ -106,7 +106,9 @@ def test_a_killed_run_resumes_to_the_same_dataset(one_worker, tmp_path):
 
 def test_resuming_with_other_parameters_is_refused(one_worker, tmp_path):
     out = tmp_path / "d"
-    generate(out, GenerateConfig(groups=("4B-2D-Uni",), per_group=2, size=32, nudges=0), workers=1, progress=False)
+    generate(
+        out, GenerateConfig(groups=("4B-2D-Uni",), per_group=2, size=32, nudges=0), workers=1, progress=False
+    )
     with pytest.raises(DatasetError, match="size differ"):
         generate(out, GenerateConfig(groups=("4B-2D-Uni",), per_group=2, size=48, nudges=0), workers=1)
 

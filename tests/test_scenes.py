@@ -59,8 +59,14 @@ BAD = [
     ('{"cubes": []}', 'list "blocks"'),
     ('{"blocks": [{"position": [0, 0, 1]}]}', "block 0: missing 'size'"),
     ('{"blocks": [{"size": [0.2, 0.2, 0], "position": [0, 0, 1]}]}', "block 0: size"),
-    ('{"blocks": [{"size": [0.2, 0.2, 0.6], "position": [0, 0, 0.3], "orientation": [0, 0, 0, 2]}]}', "unit quaternion"),
-    ('{"blocks": [{"size": [0.2, 0.2, 0.6], "position": [0, 0, 0.2]}]}', "block 0: lies 0.1 m below the ground"),
+    (
+        '{"blocks": [{"size": [0.2, 0.2, 0.6], "position": [0, 0, 0.3], "orientation": [0, 0, 0, 2]}]}',
+        "unit quaternion",
+    ),
+    (
+        '{"blocks": [{"size": [0.2, 0.2, 0.6], "position": [0, 0, 0.2]}]}',
+        "block 0: lies 0.1 m below the ground",
+    ),
     (
         '{"blocks": [{"size": [0.2, 0.2, 0.6], "position": [0, 0, 0.3]},'
         ' {"size": [0.2, 0.2, 0.6], "position": [0.1, 0, 0.3]}]}',
@@ -116,3 +122,19 @@ def test_same_seed_same_tower_and_scene_file_round_trip():
     assert a.to_json() == b.to_json() != c.to_json()
     again = scene_from_dict(json.loads(a.to_json()))
     assert again.blocks == a.blocks
+
+
+@pytest.mark.parametrize("command", ["simulate", "render"])
+def test_cli_refuses_a_bad_scene_file_with_one_line_and_status_2(tmp_path, command):
+    import subprocess
+    import sys
+
+    path = tmp_path / "s.json"
+    path.write_text(BAD[6][0])
+    args = [sys.executable, "-m", "teeter.cli", command, str(path)]
+    if command == "render":
+        args += ["--out", str(tmp_path / "x.png")]
+    result = subprocess.run(args, capture_output=True, text=True)
+    assert result.returncode == 2
+    assert result.stderr.strip() == f"teeter {command}: error: block 1: interpenetrates block 0"
+    assert result.stdout == "" and not (tmp_path / "x.png").exists()

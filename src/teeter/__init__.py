@@ -1,3 +1,28 @@
-"""teeter: visual physical-stability prediction for block towers (Li et al., "To Fall Or Not To Fall")."""
+"""teeter: visual physical-stability prediction for block towers (Li et al., "To Fall Or Not To Fall").
+
+The stages are modules (scenes, physics, rendering, dataset, ...); the most used calls are also
+here: ``teeter.load_scene``, ``teeter.simulate``, ``teeter.render``, ``teeter.generate``,
+``teeter.load_index``.
+"""
+
+from importlib import import_module
+from typing import Any
 
 __version__ = "0.1.0"
+
+_SHORTCUTS = {
+    "load_scene": "scenes",
+    "Scene": "scenes",
+    "Block": "scenes",
+    "simulate": "physics",
+    "render": "rendering",
+    "generate": "dataset",
+    "GenerateConfig": "dataset",
+    "load_index": "dataset",
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _SHORTCUTS:
+        return getattr(import_module(f".{_SHORTCUTS[name]}", __name__), name)
+    raise AttributeError(f"module 'teeter' has no attribute {name!r}")

@@ -34,7 +34,7 @@ import pandas as pd
 from . import __version__
 from .physics import PhysicsParams, SimResult, is_fragile, simulate
 from .rendering import DEFAULT_SIZE, render
-from .scenes import GROUPS, Group, Scene, TowerParams, block_rng, parse_group, sample_tower, scene_from_dict
+from .scenes import GROUPS, Scene, TowerParams, block_rng, parse_group, sample_tower, scene_from_dict
 
 
 class DatasetError(ValueError):
@@ -327,7 +327,9 @@ def _generate_group(
         return
     ledger = (out / "work" / f"{group}.jsonl").open("ab")
     tasks = (
-        SceneTask(group, k, config.seed, config.size, config.mask, config.nudges, config.tower, config.physics)
+        SceneTask(
+            group, k, config.seed, config.size, config.mask, config.nudges, config.tower, config.physics
+        )
         for k in _count(len(rows))
     )
     stream = ordered_results(lambda t: executor.submit(make_scene, t), tasks, window)
@@ -420,10 +422,13 @@ def _index_rows(group: str, rows: list[dict[str, Any]], config: GenerateConfig) 
     return out
 
 
-def write_index(out: Path, config: GenerateConfig, *, command: str | None = None, seconds: float = 0.0) -> Path:
+def write_index(
+    out: Path, config: GenerateConfig, *, command: str | None = None, seconds: float = 0.0
+) -> Path:
     """Write index.parquet and dataset.json from the ledgers (atomically, last)."""
     import pyarrow as pa
     import pyarrow.parquet as pq
+
     from ._bullet import pb as pybullet
 
     records, groups_card = [], {}

@@ -13,9 +13,9 @@ from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 import numpy as np
-from ._bullet import pb
 
-from .scenes import Block, Scene, boxes_overlap
+from ._bullet import pb
+from .scenes import Scene, boxes_overlap
 
 GRAVITY = 9.81
 DENSITY = 600.0
@@ -95,6 +95,10 @@ def simulate(
         pb.disconnect(cid)
 
 
+def _token_visual(cid: int) -> int:
+    return pb.createVisualShape(pb.GEOM_BOX, halfExtents=[1e-3] * 3, physicsClientId=cid)
+
+
 def _run(cid: int, scene: Scene, params: PhysicsParams, label_only: bool) -> SimResult:
     dt = 1.0 / params.hz
     engine: dict[str, Any] = {"fixedTimeStep": dt * CHECK_EVERY, "numSubSteps": CHECK_EVERY}
@@ -105,6 +109,10 @@ def _run(cid: int, scene: Scene, params: PhysicsParams, label_only: bool) -> Sim
     ground = pb.createMultiBody(
         0,
         pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=cid),
+        # a token visual, so the in-process TinyRenderer does not build its textured plane mesh
+        # (~5-10 ms per client); visuals play no part in the dynamics (benchmarks/bench_engine.py
+        # checks the final state bit for bit against a plain ground)
+        _token_visual(cid),
         useMaximalCoordinates=True,
         physicsClientId=cid,
     )
@@ -113,9 +121,7 @@ def _run(cid: int, scene: Scene, params: PhysicsParams, label_only: bool) -> Sim
     )
     ids = []
     for b in scene.blocks:
-        shape = pb.createCollisionShape(
-            pb.GEOM_BOX, halfExtents=[s / 2 for s in b.size], physicsClientId=cid
-        )
+        shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=[s / 2 for s in b.size], physicsClientId=cid)
         body = pb.createMultiBody(
             params.density * b.volume,
             shape,
@@ -195,8 +201,7 @@ def is_fragile(
 ) -> bool:
     """Whether any of ``nudges`` random ~1 mm nudges of every block flips the label."""
     return any(
-        simulate(nudged(scene, rng, amount), params, label_only=True).stable != stable
-        for _ in range(nudges)
+        simulate(nudged(scene, rng, amount), params, label_only=True).stable != stable for _ in range(nudges)
     )
 
 
@@ -207,8 +212,4 @@ def label(scene: Scene, params: PhysicsParams = PhysicsParams()) -> bool:
 
 def final_scene(scene: Scene, result: SimResult) -> Scene:
     """The tower as it stands (or lies) at the end of the simulation, for pictures."""
-    blocks = [
-        Block(b.size, tuple(p), tuple(q))  # type: ignore[arg-type]
-        for b, p, q in zip(scene.blocks, result.final_positions, result.final_orientations)
-    ]
-    return Scene(blocks, dict(scene.meta))
+    return scene.moved_to(result.final_positions, result.final_orientations)

@@ -15,9 +15,9 @@ from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
-from ._bullet import pb
 from PIL import Image
 
+from ._bullet import pb
 from .scenes import Scene
 
 DEFAULT_SIZE = 128
@@ -57,9 +57,7 @@ def wood_texture(size: int = 256) -> np.ndarray:
     """A procedural light wood grain with darker margins that hint at block edges."""
     rng = np.random.default_rng(7)
     v, u = np.mgrid[0:size, 0:size] / size
-    warp = 0.04 * np.sin(2 * math.pi * (3 * v + rng.random())) + 0.02 * np.sin(
-        2 * math.pi * 7 * v
-    )
+    warp = 0.04 * np.sin(2 * math.pi * (3 * v + rng.random())) + 0.02 * np.sin(2 * math.pi * 7 * v)
     rings = 0.5 + 0.5 * np.sin(2 * math.pi * (11 * (u + warp)) + 2.0 * np.sin(2 * math.pi * v))
     noise = rng.normal(0, 1, (size, size))
     noise = (noise + np.roll(noise, 1, 0) + np.roll(noise, 1, 1)) / 3
@@ -72,7 +70,9 @@ def wood_texture(size: int = 256) -> np.ndarray:
 
 @lru_cache(maxsize=1)
 def _texture_path() -> str:
-    path = Path(tempfile.gettempdir()) / f"teeter-wood-{wood_texture().tobytes().__hash__() & 0xFFFFFF:06x}.png"
+    path = (
+        Path(tempfile.gettempdir()) / f"teeter-wood-{wood_texture().tobytes().__hash__() & 0xFFFFFF:06x}.png"
+    )
     if not path.exists():
         tmp = path.with_suffix(f".{np.random.default_rng().integers(1 << 30)}.tmp")
         tmp.write_bytes(to_png(wood_texture()))
@@ -124,12 +124,16 @@ def render(scene: Scene, size: int = DEFAULT_SIZE, *, frame: Scene | None = None
         ground = pb.createVisualShape(
             pb.GEOM_BOX, halfExtents=[span, span, 0.005], rgbaColor=GROUND_RGBA, physicsClientId=cid
         )
-        pb.createMultiBody(0, -1, ground, basePosition=[(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, -0.005], physicsClientId=cid)
+        pb.createMultiBody(
+            0,
+            -1,
+            ground,
+            basePosition=[(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, -0.005],
+            physicsClientId=cid,
+        )
         bodies = {}
         for k, b in enumerate(scene.blocks):
-            vis = pb.createVisualShape(
-                pb.GEOM_BOX, halfExtents=[s / 2 for s in b.size], physicsClientId=cid
-            )
+            vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=[s / 2 for s in b.size], physicsClientId=cid)
             body = pb.createMultiBody(
                 0, -1, vis, basePosition=b.position, baseOrientation=b.orientation, physicsClientId=cid
             )

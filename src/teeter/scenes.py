@@ -66,9 +66,7 @@ class Scene:
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {
-            "blocks": [
-                {k: [float(v) for v in vals] for k, vals in asdict(b).items()} for b in self.blocks
-            ]
+            "blocks": [{k: [float(v) for v in vals] for k, vals in asdict(b).items()} for b in self.blocks]
         }
         if self.meta:
             out["meta"] = self.meta
@@ -76,6 +74,14 @@ class Scene:
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=2)
+
+    def moved_to(self, positions: list[list[float]], orientations: list[list[float]]) -> Scene:
+        """The same blocks at other poses (a simulation's final state, say)."""
+        blocks = [
+            Block(b.size, tuple(p), tuple(q))  # type: ignore[arg-type]
+            for b, p, q in zip(self.blocks, positions, orientations)
+        ]
+        return Scene(blocks, dict(self.meta))
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Axis-aligned bounding box (min corner, max corner) of all blocks."""
@@ -99,9 +105,7 @@ class Group:
         return self.name
 
 
-GROUPS: tuple[Group, ...] = tuple(
-    Group(n, d, s) for n in BLOCK_COUNTS for d in DEPTHS for s in SIZINGS
-)
+GROUPS: tuple[Group, ...] = tuple(Group(n, d, s) for n in BLOCK_COUNTS for d in DEPTHS for s in SIZINGS)
 GROUP_NAMES: tuple[str, ...] = tuple(g.name for g in GROUPS)
 
 

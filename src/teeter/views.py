@@ -9,7 +9,7 @@ import numpy as np
 from .dataset import get_scene, get_sim, load_index
 from .physics import SimResult, final_scene, simulate
 from .rendering import render
-from .scenes import Block, Scene
+from .scenes import Scene
 
 
 def show_scene(
@@ -29,12 +29,7 @@ def show_dataset_scene(data: str | Path, scene_id: str, out: str | Path, size: i
     rec = get_sim(data, scene_id)
     final = None
     if not rec["stable"]:
-        final = Scene(
-            [
-                Block(b.size, tuple(p), tuple(q))  # type: ignore[arg-type]
-                for b, p, q in zip(scene.blocks, rec["final_positions"], rec["final_orientations"])
-            ]
-        )
+        final = scene.moved_to(rec["final_positions"], rec["final_orientations"])
     return _outcome_figure(scene, final, rec["n_moved"], out, size=size, title=scene_id)
 
 
@@ -65,7 +60,9 @@ def _outcome_figure(
     return out
 
 
-def contact_sheets(data: str | Path, out_dir: str | Path, *, per_group: int = 8, size: int | None = None) -> list[Path]:
+def contact_sheets(
+    data: str | Path, out_dir: str | Path, *, per_group: int = 8, size: int | None = None
+) -> list[Path]:
     """One PNG per group: its first ``per_group`` scenes (stable and unstable mixed), labelled."""
     import matplotlib
 
