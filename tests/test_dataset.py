@@ -174,3 +174,16 @@ def test_show_and_sheet_write_pictures_people_can_open(one_worker, tmp_path):
     sheets = run_cli("sheet", str(one_worker), "--out", str(tmp_path / "sheets"))
     assert sheets.returncode == 0, sheets.stderr
     assert sorted(p.name for p in (tmp_path / "sheets").glob("*.png")) == sorted(f"{g}.png" for g in GROUPS)
+
+
+def test_a_candidate_whose_label_is_no_longer_wanted_is_not_rendered(one_worker):
+    from teeter.dataset import SceneTask, make_scene
+
+    row = load_index(one_worker).query("not stable").iloc[0]
+    task = SceneTask(
+        row["group"], int(row["candidate"]), SMALL.seed, SMALL.size, False, 0, SMALL.tower, SMALL.physics
+    )
+    full = make_scene(task)
+    assert full.png == (one_worker / row["image"]).read_bytes()
+    skipped = make_scene(SceneTask(**{**task.__dict__, "want_unstable": False}))
+    assert not skipped.sim.stable and skipped.png == b"" and skipped.sim.early_exit

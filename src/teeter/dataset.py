@@ -72,6 +72,10 @@ class SceneTask:
     nudges: int
     tower: TowerParams
     physics: PhysicsParams
+    want_stable: bool = True
+    want_unstable: bool = True
+    """Whether the client still had room for each label when it sent the task: a candidate of a
+    label whose quota is full is rejected anyway, so it gets neither nudges nor a picture."""
 
 
 @dataclass
@@ -103,7 +107,9 @@ def make_scene(task: SceneTask) -> SceneOutcome:
     rng = block_rng(task.seed, group, task.index)
     scene = sample_tower(group, rng, task.tower)
     scene.meta.update({"group": task.group, "index": task.index, "seed": task.seed})
-    sim = simulate(scene, task.physics)
+    sim = simulate(scene, task.physics, label_only=not task.want_unstable)
+    if not (task.want_stable if sim.stable else task.want_unstable):
+        return SceneOutcome(task.group, task.index, scene, sim, b"", None, time.perf_counter() - t0)
     if task.nudges:
         sim.fragile = is_fragile(scene, sim.stable, rng, task.physics, nudges=task.nudges)
     pic = render(scene, task.size)
@@ -326,12 +332,22 @@ def _generate_group(
     if accepted >= config.per_group:
         return
     ledger = (out / "work" / f"{group}.jsonl").open("ab")
-    tasks = (
-        SceneTask(
-            group, k, config.seed, config.size, config.mask, config.nudges, config.tower, config.physics
+
+    def task(k: int) -> SceneTask:
+        return SceneTask(
+            group,
+            k,
+            config.seed,
+            config.size,
+            config.mask,
+            config.nudges,
+            config.tower,
+            config.physics,
+            want_stable=not config.balanced or need_s > 0,
+            want_unstable=not config.balanced or need_u > 0,
         )
-        for k in _count(len(rows))
-    )
+
+    tasks = (task(k) for k in _count(len(rows)))
     stream = ordered_results(lambda t: executor.submit(make_scene, t), tasks, window)
     try:
         for outcome in stream:
