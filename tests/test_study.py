@@ -1,0 +1,553 @@
+"""The human study without a browser: create, every bad request at the HTTP level against a real
+server process, concurrent participants, export, and the analysis on hand-worked answers."""
+
+from __future__ import annotations
+
+import http.client
+import json
+import math
+import shutil
+import sqlite3
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from teeter import cli
+from teeter.dataset import GenerateConfig, generate, load_index
+from teeter.study import (
+    AnswerRejected,
+    analyze,
+    connect,
+    create_study,
+    human_credit,
+    load_predictions,
+    model_bin,
+    record_answer,
+)
+
+GROUPS = ("4B-2D-Uni", "4B-3D-Uni")
+
+
+def study_data(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One small dataset per test session (the second module to ask finds it made)."""
+    out = tmp_path_factory.getbasetemp() / "study-data"
+    if not (out / "index.parquet").exists():
+        generate(
+            out, GenerateConfig(groups=GROUPS, per_group=8, size=64, nudges=0), workers=2, progress=False
+        )
+    return out
+
+
+class Server:
+    """``teeter study serve`` in a subprocess on a free loopback port."""
+
+    def __init__(self, db: Path, port: int = 0) -> None:
+        exe = shutil.which("teeter")
+        cmd = [exe] if exe else [sys.executable, "-m", "teeter.cli"]
+        self.log = open(db.with_suffix(".log"), "ab")  # noqa: SIM115
+        self.proc = subprocess.Popen(
+            [*cmd, "study", "serve", "--db", str(db), "--port", str(port), "--quiet"],
+            stdout=subprocess.PIPE,
+            stderr=self.log,
+            text=True,
+        )
+        line = self.proc.stdout.readline()
+        assert "http://127.0.0.1:" in line, f"server did not start: {line!r}"
+        self.port = int(line.split("http://127.0.0.1:")[1].split("/")[0])
+        self.url = f"http://127.0.0.1:{self.port}"
+
+    def request(self, method: str, path: str, body: dict[str, str] | None = None) -> tuple[int, bytes]:
+        """One raw HTTP request (no client-side normalisation of the path)."""
+        con = http.client.HTTPConnection("127.0.0.1", self.port, timeout=30)
+        try:
+            data = None
+            headers = {}
+            if body is not None:
+                from urllib.parse import urlencode
+
+                data = urlencode(body)
+                headers["Content-Type"] = "application/x-www-form-urlencoded"
+            con.request(method, path, body=data, headers=headers)
+            resp = con.getresponse()
+            return resp.status, resp.read()
+        finally:
+            con.close()
+
+    def stop(self, kill: bool = False) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill() if kill else self.proc.terminate()
+            self.proc.wait(timeout=10)
+        self.proc.stdout.close()
+        self.log.close()
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return study_data(tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def study(data: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list]:
+    db = tmp_path_factory.mktemp("http") / "study.sqlite"
+    return db, create_study(data, db, subjects=12, per_group=2, seed=3)
+
+
+@pytest.fixture(scope="module")
+def server(study: tuple[Path, list]):
+    srv = Server(study[0])
+    yield srv
+    srv.stop()
+
+
+def order(db: Path, subject: int) -> list[str]:
+    with sqlite3.connect(db) as con:
+        rows = con.execute(
+            "SELECT scene_id FROM assignments WHERE subject_id = ? ORDER BY position", (subject,)
+        )
+        return [r[0] for r in rows]
+
+
+def others_scene(db: Path, subject: int) -> str:
+    """A scene of the study that another subject sees but ``subject`` does not."""
+    with sqlite3.connect(db) as con:
+        return con.execute(
+            "SELECT scene_id FROM assignments WHERE scene_id NOT IN"
+            " (SELECT scene_id FROM assignments WHERE subject_id = ?) ORDER BY scene_id LIMIT 1",
+            (subject,),
+        ).fetchone()[0]
+
+
+def answers(db: Path) -> list[tuple]:
+    with sqlite3.connect(db) as con:
+        return sorted(con.execute("SELECT * FROM answers").fetchall())
+
+
+# --- create ---------------------------------------------------------------------------------------
+
+
+def test_create_samples_balanced_shuffled_orders_fixed_by_seed(data: Path, tmp_path: Path, capsys) -> None:
+    labels = load_index(data).set_index("scene_id")
+    assert cli.main(["study", "create", "--data", str(data), "--db", str(tmp_path / "a.sqlite"),
+                     "--subjects", "4", "--per-group", "4", "--seed", "7", "--json"]) == 0  # fmt: skip
+    out = json.loads(capsys.readouterr().out)
+    assert [s["id"] for s in out["subjects"]] == [1, 2, 3, 4]
+    tokens = [s["url_path"].removeprefix("/s/") for s in out["subjects"]]
+    assert all(s["url_path"].startswith("/s/") for s in out["subjects"])
+    assert len(set(tokens)) == 4 and all(len(t) >= 22 for t in tokens)
+    orders = [order(tmp_path / "a.sqlite", i) for i in range(1, 5)]
+    for o in orders:
+        assert len(o) == 8 and len(set(o)) == 8
+        assert set(labels.loc[o, "split"]) == {"test"}
+        for g in GROUPS:
+            mine = [s for s in o if labels.loc[s, "group"] == g]
+            assert len(mine) == 4 and labels.loc[mine, "stable"].sum() == 2
+    assert len({tuple(o) for o in orders}) > 1, "subjects must not share one order"
+    assert create_study(data, tmp_path / "b.sqlite", subjects=4, per_group=4, seed=7)
+    assert [order(tmp_path / "b.sqlite", i) for i in range(1, 5)] == orders
+    assert create_study(data, tmp_path / "c.sqlite", subjects=4, per_group=4, seed=8)
+    assert [order(tmp_path / "c.sqlite", i) for i in range(1, 5)] != orders
+    assert [
+        s.token for s in create_study(data, tmp_path / "d.sqlite", subjects=4, per_group=4, seed=7)
+    ] != tokens
+    with sqlite3.connect(tmp_path / "a.sqlite") as con:
+        assert con.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+
+
+def test_create_odd_per_group_balances_as_far_as_possible(data: Path, tmp_path: Path) -> None:
+    labels = load_index(data).set_index("scene_id")
+    create_study(data, tmp_path / "s.sqlite", subjects=6, per_group=3, seed=0)
+    for i in range(1, 7):
+        o = order(tmp_path / "s.sqlite", i)
+        for g in GROUPS:
+            n_stable = int(labels.loc[[s for s in o if labels.loc[s, "group"] == g], "stable"].sum())
+            assert n_stable in (1, 2)
+
+
+def test_create_bad_input_exits_2_and_writes_nothing(data: Path, tmp_path: Path, capsys) -> None:
+    db = tmp_path / "s.sqlite"
+    assert cli.main(["study", "create", "--data", str(data), "--db", str(db), "--per-group", "5"]) == 2
+    err = capsys.readouterr().err
+    assert "fewer than --per-group 5" in err and "Traceback" not in err
+    assert list(tmp_path.iterdir()) == []
+    assert cli.main(["study", "create", "--data", str(tmp_path / "nope"), "--db", str(db)]) == 2
+    assert "no index.parquet" in capsys.readouterr().err
+    create_study(data, db, subjects=1, per_group=1)
+    before = db.read_bytes()
+    assert cli.main(["study", "create", "--data", str(data), "--db", str(db), "--per-group", "1"]) == 2
+    assert "already exists" in capsys.readouterr().err
+    assert db.read_bytes() == before
+    with pytest.raises(SystemExit) as e:
+        cli.main(["study", "create", "--data", str(data), "--db", str(tmp_path / "x"), "--subjects", "0"])
+    assert e.value.code == 2
+
+
+# --- the HTTP surface -------------------------------------------------------------------------------
+
+
+def test_bad_inputs_get_4xx_and_change_nothing(study, server: Server) -> None:
+    db, subjects = study
+    a = subjects[0]
+    first = order(db, a.id)[0]
+    not_mine = others_scene(db, a.id)
+    ok = {"scene_id": first, "rating": "4", "response_ms": "1200"}
+    before = answers(db)
+    bad = [
+        ({**ok, "rating": "0"}, 400),
+        ({**ok, "rating": "6"}, 400),
+        ({**ok, "rating": "-1"}, 400),
+        ({**ok, "rating": "3.5"}, 400),
+        ({**ok, "rating": "two"}, 400),
+        ({"scene_id": first, "response_ms": "5"}, 400),
+        ({**ok, "response_ms": "-4"}, 400),
+        ({**ok, "response_ms": "fast"}, 400),
+        ({**ok, "scene_id": "4B-2D-Uni-999999"}, 404),
+        ({**ok, "scene_id": "../../dataset.json"}, 404),
+        ({**ok, "scene_id": not_mine}, 404),
+        ({**ok, "scene_id": order(db, a.id)[1]}, 409),
+        ({"rating": "4"}, 404),
+    ]
+    for body, status in bad:
+        code, text = server.request("POST", f"/s/{a.token}/answer", body)
+        assert code == status, (body, code, text)
+        assert answers(db) == before
+    for path in [f"/s/{a.token[:-1]}x/answer", "/s//answer", "/s/answer", f"/s/{a.token}/answer/", "/answer"]:
+        assert server.request("POST", path, ok)[0] in (404, 405), path
+        assert answers(db) == before
+    assert server.request("GET", f"/s/{a.token}/answer")[0] == 405
+    for path in ["/s/", "/s/wrong-token", "/s/wrong-token/rate", f"/s/wrong-token/image/{first}", "/s//rate"]:
+        assert server.request("GET", path)[0] == 404, path
+    code, _ = server.request("POST", f"/s/{a.token}/answer", ok)
+    assert code == 303
+    after = answers(db)
+    assert len(after) == len(before) + 1
+    for again in [ok, {**ok, "rating": "1"}]:
+        assert server.request("POST", f"/s/{a.token}/answer", again)[0] == 409
+    assert answers(db) == after
+    (row,) = [r for r in after if r[0] == a.id and r[1] == first]
+    assert row[2:4] == (4, 1200)
+
+
+def test_images_only_by_assigned_scene_id_no_path_traversal(study, server: Server, data: Path) -> None:
+    db, subjects = study
+    a = subjects[2]
+    mine = order(db, a.id)
+    code, body = server.request("GET", f"/s/{a.token}/image/{mine[0]}")
+    assert (
+        code == 200
+        and body == (data / load_index(data).set_index("scene_id").loc[mine[0], "image"]).read_bytes()
+    )
+    other = others_scene(db, a.id)
+    secrets_ = [
+        (data / "dataset.json").read_bytes()[:40],
+        Path("/etc/passwd").read_bytes()[:20],
+        b"SQLite format",
+    ]
+    for path in [
+        f"/s/{a.token}/image/{other}",
+        f"/s/{a.token}/image/../../../../etc/passwd",
+        f"/s/{a.token}/image/..%2F..%2F..%2F..%2Fetc%2Fpasswd",
+        f"/s/{a.token}/image/%2e%2e%2f%2e%2e%2fdataset.json",
+        f"/s/{a.token}/image/images%2F4B-2D-Uni%2F{mine[0]}.png",
+        f"/s/{a.token}/image/images/4B-2D-Uni/{mine[0]}.png",
+        f"/s/{a.token}/image/{mine[0]}.png",
+        f"/s/{a.token}/image/..",
+        f"/s/{a.token}/image/%00",
+        f"/s/{a.token}/image/",
+        f"/s/{a.token}/../../../../etc/passwd",
+        "/../../../../etc/passwd",
+        f"/images/4B-2D-Uni/{mine[0]}.png",
+        "/static/../../dataset.json",
+        f"/s/{a.token}/{db.name}",
+    ]:
+        code, body = server.request("GET", path)
+        assert 400 <= code < 500, (path, code)
+        assert not any(s in body for s in secrets_), path
+
+
+def test_pages_reveal_no_label_and_nothing_of_other_subjects(study, server: Server, data: Path) -> None:
+    db, subjects = study
+    labels = load_index(data).set_index("scene_id")["stable"]
+    pages: dict[bool, str] = {}
+    for s in subjects[3:]:
+        scene = order(db, s.id)[0]
+        code, body = server.request("GET", f"/s/{s.token}/rate")
+        assert code == 200
+        text = body.decode()
+        assert scene in text
+        for other in subjects:
+            if other is not s:
+                assert other.token not in text
+        pages.setdefault(bool(labels[scene]), text.replace(s.token, "T").replace(scene, "S"))
+        code, body = server.request("GET", f"/s/{s.token}")
+        assert code == 200 and "Will the tower fall?" in body.decode() and scene not in body.decode()
+    assert set(pages) == {True, False}, "need one stable and one unstable first scene to compare"
+    assert pages[True] == pages[False], (
+        "the page for a stable scene must not differ from one for an unstable scene"
+    )
+    code, body = server.request("GET", "/")
+    assert code == 200 and not any(s.token in body.decode() for s in subjects)
+
+
+def test_many_participants_at_once_lose_nothing(study, server: Server) -> None:
+    db, subjects = study
+    group = subjects[4:12]
+    errors: list[str] = []
+
+    def participant(s) -> None:
+        for k, scene in enumerate(order(db, s.id)):
+            body = {"scene_id": scene, "rating": str(1 + (s.id + k) % 5), "response_ms": str(k)}
+            code, _ = server.request("POST", f"/s/{s.token}/answer", body)
+            if code != 303:
+                errors.append(f"subject {s.id} scene {scene}: {code}")
+
+    threads = [threading.Thread(target=participant, args=(s,)) for s in group]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert errors == []
+    got = {(r[0], r[1]): r[2:4] for r in answers(db) if r[0] in {s.id for s in group}}
+    want = {(s.id, sc): (1 + (s.id + k) % 5, k) for s in group for k, sc in enumerate(order(db, s.id))}
+    assert got == want
+    for s in group:
+        code, body = server.request("GET", f"/s/{s.token}/rate")
+        assert code == 200 and "Thank you" in body.decode()
+
+
+def test_the_same_answer_sent_at_once_is_stored_once(study, server: Server) -> None:
+    db, subjects = study
+    s = subjects[3]
+    scene = order(db, s.id)[0]
+    codes: list[int] = []
+    barrier = threading.Barrier(8)
+
+    def send(rating: int) -> None:
+        barrier.wait()
+        codes.append(
+            server.request("POST", f"/s/{s.token}/answer", {"scene_id": scene, "rating": str(rating)})[0]
+        )
+
+    threads = [threading.Thread(target=send, args=(1 + i % 5,)) for i in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert sorted(codes) == [303] + [409] * 7
+    assert len([r for r in answers(db) if r[0] == s.id]) == 1
+
+
+def test_serve_bad_input_is_one_line_and_exit_2(study, server: Server, tmp_path: Path) -> None:
+    exe = shutil.which("teeter")
+    cmd = [exe] if exe else [sys.executable, "-m", "teeter.cli"]
+    junk = tmp_path / "junk.sqlite"
+    junk.write_text("not a database")
+    for args, message in [
+        (["--db", str(study[0]), "--port", str(server.port)], "cannot listen on 127.0.0.1"),
+        (["--db", str(junk)], "is not a teeter study database"),
+        (["--db", str(tmp_path / "none.sqlite")], "no study at"),
+        (["--db", str(study[0]), "--data", str(tmp_path / "moved")], "dataset folder"),
+    ]:
+        r = subprocess.run([*cmd, "study", "serve", *args], capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2, (args, r.stderr)
+        assert message in r.stderr and r.stderr.count("\n") == 1 and r.stdout == ""
+
+
+def test_record_answer_rejections_carry_their_status(study) -> None:
+    db, subjects = study
+    con = connect(db)
+    s = subjects[5]
+    with pytest.raises(AnswerRejected) as e:
+        record_answer(con, "no-such-token", order(db, s.id)[0], 3)
+    assert e.value.status == 404
+    with pytest.raises(AnswerRejected) as e:
+        record_answer(con, subjects[0].token, order(db, subjects[0].id)[1], 9)
+    assert e.value.status == 400
+    con.close()
+
+
+# --- export and analysis ------------------------------------------------------------------------------
+
+
+@pytest.fixture
+def rated(data: Path, tmp_path: Path) -> tuple[Path, Path, dict[str, str]]:
+    """Subject 1 rates all 8 test scenes (worked-out answers below); subject 2 has not started.
+
+    In each group the two stable scenes S1 < S2 and the two unstable U1 < U2 (by id) get
+        4B-2D-Uni: ratings S1 5, S2 3, U1 4, U2 1; p_fall S1 .10, S2 .70, U1 .90, U2 .25
+        4B-3D-Uni: ratings S1 5, S2 4, U1 2, U2 1; p_fall S1 .05, S2 .30, U1 .65, U2 .90
+    """
+    db = tmp_path / "study.sqlite"
+    subjects = create_study(data, db, subjects=2, per_group=4, seed=1)
+    idx = load_index(data)
+    test = idx[idx["split"] == "test"].sort_values("scene_id")
+    plan = {
+        "4B-2D-Uni": ((5, 0.10), (3, 0.70), (4, 0.90), (1, 0.25)),
+        "4B-3D-Uni": ((5, 0.05), (4, 0.30), (2, 0.65), (1, 0.90)),
+    }
+    rating: dict[str, int] = {}
+    p_fall: dict[str, float] = {}
+    names: dict[str, str] = {}
+    for g, values in plan.items():
+        rows = test[test["group"] == g]
+        ids = rows[rows["stable"]]["scene_id"].tolist() + rows[~rows["stable"]]["scene_id"].tolist()
+        for name, sid, (r, p) in zip(("S1", "S2", "U1", "U2"), ids, values, strict=True):
+            rating[sid], p_fall[sid], names[f"{g[3:5]}-{name}"] = r, p, sid
+    con = connect(db)
+    for k, sid in enumerate(order(db, subjects[0].id)):
+        record_answer(con, subjects[0].token, sid, rating[sid], 100 * (k + 1))
+    con.close()
+    run = tmp_path / "run"
+    run.mkdir()
+    preds = idx[["scene_id", "group", "stable"]].assign(p_fall=[p_fall.get(s, 0.5) for s in idx["scene_id"]])
+    preds.to_csv(run / "predictions.csv", index=False)
+    return db, run, names
+
+
+def test_export_writes_every_answer(rated, tmp_path: Path, capsys) -> None:
+    db, _, names = rated
+    out = tmp_path / "ratings.csv"
+    assert cli.main(["study", "export", "--db", str(db), "--out", str(out)]) == 0
+    assert "8 answers" in capsys.readouterr().out
+    df = pd.read_csv(out)
+    assert len(df) == 8 and set(df["subject"]) == {1}
+    assert df["position"].tolist() == list(range(8))
+    assert sorted(df["response_ms"]) == [100 * k for k in range(1, 9)]
+    assert df.set_index("scene_id").loc[names["2D-S2"], "rating"] == 3
+    assert df.set_index("scene_id").loc[names["3D-U1"], "stable"] == False  # noqa: E712
+    assert pd.to_datetime(df["answered_at"]).notna().all()
+
+
+def _pearson(x: list[float], y: list[float]) -> float:
+    mx, my = sum(x) / len(x), sum(y) / len(y)
+    sxy = sum((a - mx) * (b - my) for a, b in zip(x, y, strict=True))
+    return sxy / math.sqrt(sum((a - mx) ** 2 for a in x) * sum((b - my) ** 2 for b in y))
+
+
+@pytest.mark.parametrize(
+    ("cannot_tell", "human_2d", "model_2d", "human_4b", "model_4b"),
+    [
+        ("half", 62.5, 50.0, 81.25, 75.0),  # 2D: 1 + .5 + 0 + 1 of 4; model right on S1, U1
+        ("wrong", 50.0, 50.0, 75.0, 75.0),
+        ("exclude", 200 / 3, 200 / 3, 600 / 7, 600 / 7),  # S2 left out: humans S1, U2 of 3; model S1, U1 of 3
+    ],
+)
+def test_analysis_gives_the_hand_worked_numbers(
+    rated, tmp_path, cannot_tell, human_2d, model_2d, human_4b, model_4b
+):
+    db, run, names = rated
+    out = tmp_path / f"report-{cannot_tell}"
+    report = analyze(db, out, run, cannot_tell=cannot_tell)
+    s = json.loads((out / "summary.json").read_text())
+    assert s["answers"] == 8 and s["assigned"] == 16 and s["subjects_started"] == 1 and s["subjects"] == 2
+    pg = {r["group"]: r for r in s["per_group"]}
+    assert pg["4B-2D-Uni"]["human"] == pytest.approx(human_2d)
+    assert pg["4B-2D-Uni"]["model"] == pytest.approx(model_2d)
+    assert pg["4B-3D-Uni"]["human"] == pytest.approx(100.0) and pg["4B-3D-Uni"]["model"] == pytest.approx(
+        100.0
+    )
+    depth = {r["value"]: r for r in s["per_parameter"]["depth"]}
+    assert depth["2D"]["human"] == pytest.approx(human_2d) and depth["3D"]["model"] == pytest.approx(100.0)
+    (blocks,) = s["per_parameter"]["n_blocks"]
+    assert blocks["value"] == 4
+    assert blocks["human"] == pytest.approx(human_4b) and blocks["model"] == pytest.approx(model_4b)
+    assert s["histogram"]["human"] == [2, 1, 1, 2, 2]  # ratings 5 3 4 1 / 5 4 2 1
+    assert s["histogram"]["model"] == [2, 2, 0, 2, 2]  # P(stable) .9 .3 .1 .75 / .95 .7 .35 .1
+    corr = {r["value"]: r for r in s["correlation"]["depth"]}
+    assert corr["2D"]["r"] == pytest.approx(_pearson([5, 3, 4, 1], [0.9, 0.3, 0.1, 0.75]))
+    assert corr["3D"]["r"] == pytest.approx(_pearson([5, 4, 2, 1], [0.95, 0.7, 0.35, 0.1]))
+    (uni,) = s["correlation"]["sizes"]
+    assert uni["r"] == pytest.approx(
+        _pearson([5, 3, 4, 1, 5, 4, 2, 1], [0.9, 0.3, 0.1, 0.75, 0.95, 0.7, 0.35, 0.1])
+    )
+    assert s["galleries"] == {
+        "human_false_stable": [names["2D-U1"]],
+        "human_false_unstable": [],
+        "model_false_stable": [names["2D-U2"]],
+        "model_false_unstable": [],
+    }
+    md = report.read_text()
+    cell = {"half": "**62.5**/50.0", "wrong": "50.0/50.0", "exclude": "66.7/66.7"}[cannot_tell]
+    assert f"| 4B | {cell} | 100.0/100.0 |" in md
+    assert (
+        "| 4B | 79.1/**91.7** | 93.8/**100.0** | 72.9/**93.8** | 92.7/**100.0** |" in md
+    )  # the paper's table
+    html = (out / "report.html").read_text()
+    for fig in ["parameters_alone", "histograms", "scatter_n_blocks", "scatter_depth", "scatter_sizes",
+                "gallery_human_false_stable", "gallery_model_false_stable"]:  # fmt: skip
+        assert (out / "figures" / f"{fig}.png").stat().st_size > 1000
+        assert f"figures/{fig}.png" in md and f"figures/{fig}.png" in html
+    assert not (out / "figures" / "gallery_model_false_unstable.png").exists()
+
+
+def test_analyze_cli_reruns_as_the_study_goes_on(rated, tmp_path: Path, capsys) -> None:
+    db, run, _ = rated
+    out = tmp_path / "rep"
+    args = ["study", "analyze", "--db", str(db), "--predictions", str(run), "--out", str(out)]
+    assert cli.main(args) == 0
+    assert capsys.readouterr().out.split() == [str(out / "report.md"), str(out / "report.html")]
+    con = connect(db)
+    (token,) = con.execute("SELECT token FROM subjects WHERE id = 2").fetchone()
+    record_answer(con, token, order(db, 2)[0], 5, 900)
+    con.close()
+    assert cli.main([*args, "--cannot-tell", "wrong"]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["answers"] == 9 and s["subjects_started"] == 2 and s["cannot_tell"] == "wrong"
+    assert s["predictions"] == str(run / "predictions.csv") and s["teeter_version"]
+    assert cli.main(["study", "analyze", "--db", str(db), "--out", str(tmp_path / "humans")]) == 0
+    s = json.loads((tmp_path / "humans" / "summary.json").read_text())
+    assert s["overall"]["model"] is None and s["histogram"]["model"] is None and s["correlation"] == {}
+    with sqlite3.connect(db) as c:
+        (stable,) = c.execute("SELECT stable FROM scenes WHERE scene_id = ?", (order(db, 2)[0],)).fetchone()
+    assert s["overall"]["human"] == pytest.approx((6.5 + stable) / 9 * 100)  # subject 2 rated a 5
+    assert "No model predictions given" in (tmp_path / "humans" / "report.md").read_text()
+
+
+def test_analyze_bad_input_exits_2(rated, data: Path, tmp_path: Path, capsys) -> None:
+    db, run, _ = rated
+    empty = tmp_path / "empty.sqlite"
+    empty_run = tmp_path / "empty-run"
+    empty_run.mkdir()
+    create_study(data, empty, subjects=1, per_group=1)
+    cases = [
+        (["--db", str(empty), "--predictions", str(run)], "no answers yet"),
+        (["--db", str(tmp_path / "none.sqlite")], "no study at"),
+        (["--db", str(db), "--predictions", str(tmp_path / "missing")], "not found"),
+        (["--db", str(db), "--predictions", str(empty_run)], "prediction files"),
+    ]
+    bad = tmp_path / "bad.csv"
+    bad.write_text("scene_id,p\nx,0.5\n")
+    cases.append((["--db", str(db), "--predictions", str(bad)], "lacks column(s) p_fall"))
+    worse = tmp_path / "worse.csv"
+    worse.write_text("scene_id,p_fall\nx,1.5\n")
+    cases.append((["--db", str(db), "--predictions", str(worse)], "between 0 and 1"))
+    for extra, message in cases:
+        assert cli.main(["study", "analyze", "--out", str(tmp_path / "r"), *extra]) == 2, extra
+        err = capsys.readouterr().err
+        assert message in err and "Traceback" not in err and err.count("\n") == 1
+    assert not (tmp_path / "r" / "report.md").exists()
+    assert not (tmp_path / "none.sqlite").exists()
+
+
+def test_predictions_found_in_a_run_folder_or_file(tmp_path: Path) -> None:
+    df = pd.DataFrame({"scene_id": ["a", "b"], "p_fall": [0.25, 0.75], "group": ["g", "g"]})
+    (tmp_path / "run").mkdir()
+    df.to_parquet(tmp_path / "run" / "scores.parquet")
+    got, path = load_predictions(tmp_path / "run")
+    assert path.name == "scores.parquet" and got["p_fall"].tolist() == [0.25, 0.75]
+    df.to_csv(tmp_path / "run" / "predictions.csv", index=False)
+    assert load_predictions(tmp_path / "run")[1].name == "predictions.csv"
+    assert load_predictions(tmp_path / "run" / "scores.parquet")[0]["scene_id"].tolist() == ["a", "b"]
+
+
+def test_binarizing_and_binning_rules() -> None:
+    r = pd.Series([1, 2, 3, 4, 5, 1, 2, 3, 4, 5])
+    st = pd.Series([False] * 5 + [True] * 5)
+    assert human_credit(r, st, "half").tolist() == [1, 1, 0.5, 0, 0, 0, 0, 0.5, 1, 1]
+    assert human_credit(r, st, "wrong").tolist() == [1, 1, 0, 0, 0, 0, 0, 0, 1, 1]
+    ex = human_credit(r, st, "exclude")
+    assert ex.isna().tolist() == [False, False, True, False, False] * 2
+    assert model_bin(pd.Series([1.0, 0.85, 0.61, 0.5, 0.39, 0.15, 0.0])).tolist() == [1, 1, 2, 3, 4, 5, 5]

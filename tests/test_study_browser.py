@@ -1,0 +1,193 @@
+"""The study in a real browser: Playwright drives Debian's Chromium against `teeter study serve`
+started here on a free loopback port, and the SQLite file is read back after every step."""
+
+from __future__ import annotations
+
+import sqlite3
+from pathlib import Path
+
+import playwright.sync_api as sync_api
+import pytest
+
+from teeter.study import RATINGS, create_study
+
+CHROMIUM = Path("/usr/bin/chromium")
+if not CHROMIUM.exists():
+    pytest.fail("the browser tests need Debian's chromium: apt-get install -y chromium", pytrace=False)
+
+from test_study import Server, study_data  # noqa: E402
+
+expect = sync_api.expect
+NAME = {n: f"{n} {name}" for n, name, _ in RATINGS}
+PHONE = {"width": 375, "height": 667}
+
+
+@pytest.fixture(scope="module")
+def browser():
+    with sync_api.sync_playwright() as p:
+        b = p.chromium.launch(
+            executable_path=str(CHROMIUM),
+            args=[
+                "--no-sandbox",
+                "--headless",
+                "--disable-gpu",
+                "--disable-background-networking",
+                "--disable-component-update",
+                "--disable-sync",
+                "--no-first-run",
+            ],  # fmt: skip
+        )
+        yield b
+        b.close()
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory: pytest.TempPathFactory):
+    data = study_data(tmp_path_factory)
+    db = tmp_path_factory.mktemp("browser") / "study.sqlite"
+    return db, create_study(data, db, subjects=4, per_group=3, seed=5)
+
+
+@pytest.fixture
+def server(study):
+    srv = Server(study[0])
+    yield srv
+    srv.stop()
+
+
+def order(db: Path, subject: int) -> list[str]:
+    with sqlite3.connect(db) as con:
+        rows = con.execute(
+            "SELECT scene_id FROM assignments WHERE subject_id = ? ORDER BY position", (subject,)
+        )
+        return [r[0] for r in rows]
+
+
+def stored(db: Path, subject: int) -> list[tuple]:
+    """(scene, rating, response_ms, answered_at) in showing order."""
+    with sqlite3.connect(db) as con:
+        return con.execute(
+            "SELECT r.scene_id, r.rating, r.response_ms, r.answered_at FROM answers r JOIN assignments a"
+            " ON a.subject_id = r.subject_id AND a.scene_id = r.scene_id"
+            " WHERE r.subject_id = ? ORDER BY a.position",
+            (subject,),
+        ).fetchall()
+
+
+def on_image(page, token: str, scene: str, k: int, total: int) -> None:
+    expect(page.locator("#progress")).to_have_text(f"{k + 1} / {total}")
+    expect(page.locator("#stimulus")).to_have_attribute("src", f"/s/{token}/image/{scene}")
+    page.wait_for_function("() => document.body.dataset.ready && document.images[0].complete")
+    assert page.locator("#stimulus").evaluate("i => i.naturalWidth") == 64
+
+
+def rating_for(subject: int, k: int) -> int:
+    return 1 + (3 * subject + k) % 5
+
+
+def test_a_participant_answers_a_whole_session_with_clicks_and_keys(browser, study, server) -> None:
+    db, subjects = study
+    s = subjects[0]
+    scenes = order(db, s.id)
+    page = browser.new_page(viewport={"width": 1280, "height": 900})
+    page.goto(server.url + s.url_path)
+    expect(page.get_by_role("heading", name="Will the tower fall?")).to_be_visible()
+    for n in range(1, 6):
+        expect(page.get_by_text(NAME[n].split(" ", 1)[1]).first).to_be_visible()
+    page.get_by_role("link", name="Start").click()
+    for n in range(1, 6):
+        expect(page.get_by_role("button", name=NAME[n], exact=True)).to_be_visible()
+    assert page.get_by_role("button").count() == 5
+    for k, scene in enumerate(scenes):
+        on_image(page, s.token, scene, k, len(scenes))
+        assert len(stored(db, s.id)) == k
+        if k == 3:
+            page.reload()
+            on_image(page, s.token, scene, k, len(scenes))
+            assert len(stored(db, s.id)) == k
+        if k % 2:
+            page.keyboard.press(str(rating_for(s.id, k)))
+        else:
+            page.get_by_role("button", name=NAME[rating_for(s.id, k)], exact=True).click()
+        if k + 1 < len(scenes):
+            expect(page.locator("#progress")).to_have_text(f"{k + 2} / {len(scenes)}")
+            assert len(stored(db, s.id)) == k + 1, "each answer must be stored the moment it is given"
+    expect(page.get_by_role("heading", name="Thank you!")).to_be_visible()
+    got = stored(db, s.id)
+    assert [(g[0], g[1]) for g in got] == [(sc, rating_for(s.id, k)) for k, sc in enumerate(scenes)]
+    assert all(isinstance(g[2], int) and g[2] >= 0 for g in got)
+    assert all(g[3].startswith("20") and g[3].endswith("+00:00") for g in got)
+    page.keyboard.press("5")
+    page.goto(server.url + s.url_path)
+    expect(page.get_by_role("heading", name="Thank you!")).to_be_visible()
+    assert stored(db, s.id) == got
+    page.close()
+
+
+def test_a_server_restart_loses_nothing_and_asks_nothing_twice(browser, study) -> None:
+    db, subjects = study
+    s = subjects[1]
+    scenes = order(db, s.id)
+    server = Server(db)
+    page = browser.new_page()
+    try:
+        page.goto(server.url + s.url_path + "/rate")
+        for k in range(3):
+            on_image(page, s.token, scenes[k], k, len(scenes))
+            page.keyboard.press(str(rating_for(s.id, k)))
+        on_image(page, s.token, scenes[3], 3, len(scenes))
+        server.stop(kill=True)
+        assert [g[0] for g in stored(db, s.id)] == scenes[:3]
+        server = Server(db, port=server.port)
+        page.reload()
+        on_image(page, s.token, scenes[3], 3, len(scenes))
+        page.goto(server.url + s.url_path)
+        expect(page.get_by_role("link", name=f"Continue (4 / {len(scenes)})")).to_be_visible()
+        page.get_by_role("link", name=f"Continue (4 / {len(scenes)})").click()
+        for k in range(3, len(scenes)):
+            on_image(page, s.token, scenes[k], k, len(scenes))
+            page.get_by_role("button", name=NAME[rating_for(s.id, k)], exact=True).click()
+        expect(page.get_by_role("heading", name="Thank you!")).to_be_visible()
+    finally:
+        page.close()
+        server.stop()
+    assert [(g[0], g[1]) for g in stored(db, s.id)] == [
+        (sc, rating_for(s.id, k)) for k, sc in enumerate(scenes)
+    ]
+
+
+def test_two_participants_at_once_keep_their_own_orders_one_on_a_phone(browser, study, server) -> None:
+    db, subjects = study
+    a, b = subjects[2], subjects[3]
+    orders = {a.id: order(db, a.id), b.id: order(db, b.id)}
+    assert orders[a.id] != orders[b.id]
+    desk = browser.new_context(viewport={"width": 1024, "height": 768})
+    phone = browser.new_context(viewport=PHONE, is_mobile=True, has_touch=True, device_scale_factor=2)
+    pages = {a.id: desk.new_page(), b.id: phone.new_page()}
+    for s in (a, b):
+        pages[s.id].goto(server.url + s.url_path)
+        pages[s.id].get_by_role("link", name="Start").click()
+    p = pages[b.id]
+    on_image(p, b.token, orders[b.id][0], 0, len(orders[b.id]))
+    assert p.evaluate("document.documentElement.scrollWidth <= window.innerWidth")
+    img = p.locator("#stimulus").bounding_box()
+    assert (
+        img["x"] >= 0 and img["x"] + img["width"] <= PHONE["width"] and img["width"] >= 0.8 * PHONE["width"]
+    )
+    for n in range(1, 6):
+        box = p.get_by_role("button", name=NAME[n], exact=True).bounding_box()
+        assert box["x"] >= 0 and box["x"] + box["width"] <= PHONE["width"], NAME[n]
+        assert box["y"] + box["height"] <= PHONE["height"], f"{NAME[n]} needs scrolling on a phone"
+        assert box["height"] >= 40, "buttons must be big enough to tap"
+    for k in range(len(orders[a.id])):
+        for s in (a, b):
+            page = pages[s.id]
+            on_image(page, s.token, orders[s.id][k], k, len(orders[s.id]))
+            button = page.get_by_role("button", name=NAME[rating_for(s.id, k)], exact=True)
+            button.tap() if s is b else button.click()
+    for s in (a, b):
+        expect(pages[s.id].get_by_text("Thank you!")).to_be_visible()
+        got = [(g[0], g[1]) for g in stored(db, s.id)]
+        assert got == [(sc, rating_for(s.id, k)) for k, sc in enumerate(orders[s.id])]
+    desk.close()
+    phone.close()
