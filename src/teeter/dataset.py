@@ -136,12 +136,16 @@ def ordered_results(
     consumer can stop the stream at any point and at most ``window`` results wait in memory.
     """
     pending: deque[Any] = deque()
-    for task in tasks:
-        pending.append(submit(task))
-        if len(pending) >= window:
+    try:
+        for task in tasks:
+            pending.append(submit(task))
+            if len(pending) >= window:
+                yield pending.popleft().result()
+        while pending:
             yield pending.popleft().result()
-    while pending:
-        yield pending.popleft().result()
+    finally:
+        for future in pending:
+            future.cancel()
 
 
 class _Inline:
@@ -153,6 +157,9 @@ class _Inline:
 
         def result(self) -> Any:
             return self.value
+
+        def cancel(self) -> bool:
+            return False
 
     def submit(self, fn: Callable[..., Any], *args: Any) -> Any:
         return self._Done(fn(*args))
@@ -293,6 +300,8 @@ def generate(
     out = Path(out)
     _check_args(config, out)
     _claim(out, config)
+    if workers is None and hasattr(executor, "nthreads"):
+        workers = sum(executor.nthreads().values())  # a dask Client: keep every thread busy
     workers = workers or os.cpu_count() or 1
     own_pool = None
     if executor is None:

@@ -7,8 +7,10 @@ tower so that it is centred and fills the image.
 
 from __future__ import annotations
 
+import hashlib
 import io
 import math
+import os
 import tempfile
 from dataclasses import dataclass
 from functools import lru_cache
@@ -70,12 +72,11 @@ def wood_texture(size: int = 256) -> np.ndarray:
 
 @lru_cache(maxsize=1)
 def _texture_path() -> str:
-    path = (
-        Path(tempfile.gettempdir()) / f"teeter-wood-{wood_texture().tobytes().__hash__() & 0xFFFFFF:06x}.png"
-    )
+    png = to_png(wood_texture())
+    path = Path(tempfile.gettempdir()) / f"teeter-wood-{hashlib.sha256(png).hexdigest()[:12]}.png"
     if not path.exists():
-        tmp = path.with_suffix(f".{np.random.default_rng().integers(1 << 30)}.tmp")
-        tmp.write_bytes(to_png(wood_texture()))
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        tmp.write_bytes(png)
         tmp.replace(path)
     return str(path)
 

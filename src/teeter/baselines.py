@@ -1,0 +1,830 @@
+"""Model-based baselines: a noisy-simulation observer and an analytic statics judge (docs/baselines.md).
+
+The *intuitive physics engine* (IPE, Battaglia, Hamrick & Tenenbaum 2013) perceives each block's
+position with Gaussian noise, runs K of these perceptual samples through the same Bullet set-up
+that made the labels and judges by how often the tower falls. The *analytic* judge simulates
+nothing: it checks, for every block, whether the centre of mass of everything the block carries
+lies over the convex hull of the contacts beneath, and reports by how much (the margin).
+
+Both judge one scene at a time (:func:`ipe_judge`, :func:`analytic_judge`); :func:`evaluate`
+scores either on a dataset split in the layout of the learning experiments, and
+:func:`ipe_ratings` lets the IPE answer a human study on the 1-5 scale, labelled as a model.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import platform
+from collections.abc import Iterable, Mapping, Sequence
+from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import __version__
+from .physics import PhysicsParams, simulate
+from .scenes import CONTACT_TOL, GROUP_NAMES, Block, Scene, boxes_overlap
+
+METHODS = ("ipe", "analytic")
+DEFAULT_SAMPLES = 9
+SIGMA_GRID = (0.0025, 0.005, 0.01, 0.02, 0.04)
+"""Position noise (m) tried when sigma is fitted; sigma = 0 is left out because it *is* the
+label generator (p_fall equals the label on every scene), so it always wins against labels."""
+MAX_REDRAWS = 50
+"""Rounds of re-drawing interpenetrating blocks before they fall back to their seen positions."""
+FACE_TOL = 1e-6
+"""Two faces touch when their heights differ by at most this (m)."""
+MARGIN_SCALE = 0.002
+"""The analytic judge's p_fall is 1 / (1 + exp(margin / MARGIN_SCALE)): a score that orders towers
+by margin (for ROC-AUC) and crosses 0.5 at margin 0; it is not fitted to anything."""
+AGREEMENT_TOL = 0.008
+"""Measured on 1600 generated towers: Bullet's label and the analytic verdict agree on every tower
+whose |margin| exceeds this (m). Nearer the edge Bullet is the more pessimistic: every tower with a
+negative margin fell, but some with margins up to 7.6 mm (10-14 blocks) fell too (docs/baselines.md)."""
+
+RATING_LABELS: dict[int, str] = {
+    1: "Definitely unstable",
+    2: "Probably unstable",
+    3: "Cannot tell",
+    4: "Probably stable",
+    5: "Definitely stable",
+}
+RATING_CUTS = (0.1, 0.35, 0.65, 0.9)
+"""p_fall cut points of the 1-5 scale: p_fall >= 0.9 -> 1, [0.65, 0.9) -> 2, (0.35, 0.65) -> 3,
+(0.1, 0.35] -> 4, <= 0.1 -> 5 (symmetric about 0.5)."""
+
+
+class BaselineError(ValueError):
+    """Bad parameters for a baseline, or a scene it cannot judge; the message says what is valid."""
+
+
+# --- the noisy-simulation observer ----------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class IPEParams:
+    """The observer: position noise ``sigma`` (m, horizontal), ``samples`` perceptual samples,
+    optional yaw noise ``orientation_sigma`` (radians, about the vertical) and the seed."""
+
+    sigma: float = 0.01
+    samples: int = DEFAULT_SAMPLES
+    orientation_sigma: float = 0.0
+    seed: int = 0
+    max_redraws: int = MAX_REDRAWS
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.sigma, int | float) and math.isfinite(self.sigma) and self.sigma >= 0):
+            raise BaselineError(f"noise sigma must be a number >= 0 (metres), got {self.sigma!r}")
+        if not (math.isfinite(self.orientation_sigma) and self.orientation_sigma >= 0):
+            raise BaselineError(f"orientation noise must be >= 0 (radians), got {self.orientation_sigma!r}")
+        if not isinstance(self.samples, int) or self.samples < 1:
+            raise BaselineError(f"samples must be a whole number >= 1, got {self.samples!r}")
+
+    @property
+    def noiseless(self) -> bool:
+        return self.sigma == 0 and self.orientation_sigma == 0
+
+
+@dataclass
+class IPEResult:
+    """What K perceptual samples of one scene did in Bullet."""
+
+    p_fall: float
+    """Fraction of samples in which some block moved more than tau (the label's criterion)."""
+    frac_fall: float
+    """Mean over samples of the fraction of blocks that moved more than tau; with
+    ``label_only`` a lower bound, since a run stops at the first block out."""
+    n_fall: int
+    samples: int
+    sigma: float
+    orientation_sigma: float
+    redraws: int
+    """Block positions re-drawn to keep the samples free of interpenetration."""
+    resets: int
+    """Blocks that kept their seen position after MAX_REDRAWS rounds (0 unless sigma is large)."""
+    label_only: bool
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def scene_key(scene: Scene) -> str:
+    """The scene id the randomness is derived from: ``meta.scene_id``, else ``<group>-<index>``
+    as in a dataset (so an exported dataset scene draws the same samples), else ``scene``."""
+    meta = scene.meta or {}
+    if meta.get("scene_id"):
+        return str(meta["scene_id"])
+    if "group" in meta and "index" in meta:
+        return f"{meta['group']}-{int(meta['index']):06d}"
+    return "scene"
+
+
+def sample_rng(seed: int, key: str, sample: int) -> np.random.Generator:
+    """The random stream of perceptual sample ``sample`` of scene ``key``: the same standard
+    normals at every sigma (common random numbers), and K samples are a prefix of K + 1."""
+    digest = int.from_bytes(hashlib.sha256(key.encode()).digest()[:8], "little")
+    return np.random.default_rng([seed, digest, sample])
+
+
+def _is_flat(scene: Scene) -> bool:
+    return len({round(b.position[1], 9) for b in scene.blocks}) == 1
+
+
+def _quat_mul(a: Sequence[float], b: Sequence[float]) -> tuple[float, float, float, float]:
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return (
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    )
+
+
+def _offenders(blocks: Sequence[Block]) -> set[int]:
+    bad: set[int] = set()
+    for i, a in enumerate(blocks):
+        for j in range(i + 1, len(blocks)):
+            b = blocks[j]
+            reach = (np.linalg.norm(a.size) + np.linalg.norm(b.size)) / 2
+            if np.linalg.norm(np.subtract(a.position, b.position)) > reach:
+                continue
+            if boxes_overlap(a, b):
+                bad.update((i, j))
+    return bad
+
+
+def perceive(
+    scene: Scene,
+    sigma: float,
+    rng: np.random.Generator,
+    orientation_sigma: float = 0.0,
+    max_redraws: int = MAX_REDRAWS,
+) -> tuple[Scene, int, int]:
+    """One perceptual sample: every block shifted horizontally by N(0, sigma^2) per axis (along x
+    only for a 2D tower, which stays in its plane) and, optionally, turned about the vertical.
+
+    Heights are kept, so every block that still overlaps its support rests on it exactly and one
+    pushed off its support hangs in the air and falls, as the observer would expect. Blocks
+    that would interpenetrate are re-drawn (up to ``max_redraws`` rounds), then put back where
+    they were seen. Returns (scene, blocks re-drawn, blocks put back).
+    """
+    flat = _is_flat(scene)
+    seen = list(scene.blocks)
+
+    def draw(b: Block) -> Block:
+        dx = sigma * rng.standard_normal()
+        dy = 0.0 if flat else sigma * rng.standard_normal()
+        x, y, z = b.position
+        orientation = b.orientation
+        if orientation_sigma > 0:
+            half = orientation_sigma * rng.standard_normal() / 2
+            orientation = _quat_mul((0.0, 0.0, math.sin(half), math.cos(half)), b.orientation)
+        return replace(b, position=(x + dx, y + dy, z), orientation=orientation)
+
+    blocks = [draw(b) for b in seen]
+    redraws = resets = 0
+    for _ in range(max_redraws):
+        bad = _offenders(blocks)
+        if not bad:
+            break
+        for i in sorted(bad):
+            blocks[i] = draw(seen[i])
+        redraws += len(bad)
+    while bad := {i for i in _offenders(blocks) if blocks[i] is not seen[i]}:
+        for i in sorted(bad):
+            blocks[i] = seen[i]
+        resets += len(bad)
+    return Scene(blocks, dict(scene.meta)), redraws, resets
+
+
+def ipe_judge(
+    scene: Scene,
+    params: IPEParams = IPEParams(),
+    physics: PhysicsParams = PhysicsParams(),
+    *,
+    key: str | None = None,
+    label_only: bool = False,
+) -> IPEResult:
+    """Judge ``scene`` as the noisy-simulation observer: K perceptual samples, each simulated in
+    its own Bullet client. With sigma = 0 all samples are the scene itself, so it is simulated once
+    and p_fall is its label (0 or 1)."""
+    key = key or scene_key(scene)
+    n = len(scene.blocks)
+    falls, fracs = [], []
+    redraws = resets = 0
+    if params.noiseless:
+        r = simulate(scene, physics, label_only=label_only)
+        falls, fracs = [not r.stable] * params.samples, [r.n_moved / n] * params.samples
+    else:
+        for k in range(params.samples):
+            rng = sample_rng(params.seed, key, k)
+            noisy, d, b = perceive(scene, params.sigma, rng, params.orientation_sigma, params.max_redraws)
+            redraws, resets = redraws + d, resets + b
+            r = simulate(noisy, physics, label_only=label_only)
+            falls.append(not r.stable)
+            fracs.append(r.n_moved / n)
+    return IPEResult(
+        p_fall=float(np.mean(falls)),
+        frac_fall=float(np.mean(fracs)),
+        n_fall=int(sum(falls)),
+        samples=params.samples,
+        sigma=float(params.sigma),
+        orientation_sigma=float(params.orientation_sigma),
+        redraws=redraws,
+        resets=resets,
+        label_only=label_only,
+    )
+
+
+# --- analytic statics -----------------------------------------------------------------------
+
+
+@dataclass
+class AnalyticResult:
+    """The statics verdict. ``block_margins[i]`` is the signed distance (m) of the centre of mass of
+    block i's load (i and everything resting on it, transitively) from the boundary of the convex
+    hull of that load's contacts with what lies beneath: positive inside, negative outside."""
+
+    stable: bool
+    margin: float
+    """The tower's margin: the smallest of the sub-stack margins (-inf: a block floats)."""
+    block_margins: list[float]
+    critical: int
+    """The block whose load has the smallest margin."""
+    tree: bool
+    """Every block rests on exactly one block or the ground: then the verdict is exact."""
+    supports: list[list[int]] = field(default_factory=list)
+    """What each block rests on (-1: the ground)."""
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["margin"] = _finite(self.margin)
+        d["block_margins"] = [_finite(m) for m in self.block_margins]
+        return d
+
+
+def _finite(v: float) -> float | None:
+    return float(v) if math.isfinite(v) else None
+
+
+def _extents(b: Block, i: int) -> tuple[np.ndarray, np.ndarray]:
+    r = b.rotation()
+    if not np.allclose(np.abs(r), np.round(np.abs(r)), atol=1e-6):
+        raise BaselineError(
+            f"block {i}: the analytic judge needs axis-aligned blocks (turned by multiples of 90 degrees)"
+        )
+    c = b.corners()
+    return c.min(axis=0), c.max(axis=0)
+
+
+def signed_distance(point: np.ndarray, polygon: np.ndarray) -> float:
+    """Signed distance of a 2D point from the boundary of the convex hull of ``polygon`` (k x 2
+    points): positive inside, negative outside."""
+    from scipy.spatial import ConvexHull
+
+    hull = ConvexHull(polygon)
+    plane = hull.equations[:, :2] @ point + hull.equations[:, 2]
+    if np.all(plane <= 0):
+        return float(-plane.max())
+    ring = polygon[hull.vertices]
+    a, b = ring, np.roll(ring, -1, axis=0)
+    ab = b - a
+    t = np.clip(np.einsum("ij,ij->i", point - a, ab) / np.einsum("ij,ij->i", ab, ab), 0, 1)
+    nearest = a + t[:, None] * ab
+    return -float(np.min(np.linalg.norm(point - nearest, axis=1)))
+
+
+def _patch(lo_a: np.ndarray, hi_a: np.ndarray, lo_b: np.ndarray, hi_b: np.ndarray) -> np.ndarray | None:
+    x0, x1 = max(lo_a[0], lo_b[0]), min(hi_a[0], hi_b[0])
+    y0, y1 = max(lo_a[1], lo_b[1]), min(hi_a[1], hi_b[1])
+    if x1 - x0 <= CONTACT_TOL or y1 - y0 <= CONTACT_TOL:
+        return None
+    return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
+
+
+def analytic_judge(scene: Scene) -> AnalyticResult:
+    """Judge ``scene`` from its geometry alone (uniform density, rigid blocks, vertical loads).
+
+    Block i rests on block j when j's top face is at i's bottom height (within FACE_TOL) and the
+    footprints overlap; the contact patch is the overlap rectangle. For each block i the load
+    U(i) = i plus everything resting on it, transitively, must have its centre of mass over the
+    convex hull of the patches through which U(i) rests on blocks outside it or on the ground;
+    the whole scene is checked the same way. Each check is necessary for equilibrium; when every
+    block rests on one thing only (a support tree) they are also sufficient, so the verdict is
+    exact for rigid blocks, in 2D and 3D alike.
+    """
+    n = len(scene.blocks)
+    boxes = [_extents(b, i) for i, b in enumerate(scene.blocks)]
+    com = np.array([b.position[:2] for b in scene.blocks], dtype=float)
+    mass = np.array([b.volume for b in scene.blocks])
+    rests: list[list[tuple[int, np.ndarray]]] = []
+    for i, (lo, hi) in enumerate(boxes):
+        under: list[tuple[int, np.ndarray]] = []
+        if lo[2] <= FACE_TOL:
+            under.append((-1, _patch(lo, hi, lo, hi)))  # type: ignore[arg-type]
+        for j, (lo_j, hi_j) in enumerate(boxes):
+            if j != i and abs(hi_j[2] - lo[2]) <= FACE_TOL:
+                patch = _patch(lo, hi, lo_j, hi_j)
+                if patch is not None:
+                    under.append((j, patch))
+        rests.append(under)
+    above: list[list[int]] = [[] for _ in range(n)]
+    for i, under in enumerate(rests):
+        for j, _ in under:
+            if j >= 0:
+                above[j].append(i)
+
+    def load(i: int) -> frozenset[int]:
+        seen, todo = {i}, [i]
+        while todo:
+            for k in above[todo.pop()]:
+                if k not in seen:
+                    seen.add(k)
+                    todo.append(k)
+        return frozenset(seen)
+
+    def margin(members: frozenset[int]) -> float:
+        idx = sorted(members)
+        patches = [p for k in idx for j, p in rests[k] if j not in members]
+        if not patches:
+            return -math.inf
+        centre = (mass[idx, None] * com[idx]).sum(axis=0) / mass[idx].sum()
+        return signed_distance(centre, np.concatenate(patches))
+
+    loads = [load(i) for i in range(n)]
+    block_margins = [margin(u) for u in loads]
+    everything = frozenset(range(n))
+    whole = block_margins[loads.index(everything)] if everything in loads else margin(everything)
+    critical = int(np.argmin(block_margins))
+    tower = min(whole, block_margins[critical])
+    return AnalyticResult(
+        stable=bool(tower > 0),
+        margin=float(tower),
+        block_margins=[float(m) for m in block_margins],
+        critical=critical,
+        tree=all(len(u) == 1 for u in rests),
+        supports=[[j for j, _ in u] for u in rests],
+    )
+
+
+def analytic_p_fall(margin: float) -> float:
+    """The analytic judge's fall score for a margin (m): above 0.5 exactly when margin < 0."""
+    if margin == -math.inf:
+        return 1.0
+    return float(0.5 * (1 - math.tanh(margin / (2 * MARGIN_SCALE))))
+
+
+# --- the observer as a study participant ----------------------------------------------------
+
+
+def rating_from_p_fall(p_fall: float, cuts: Sequence[float] = RATING_CUTS) -> int:
+    """The 1-5 answer (1 "Definitely unstable" ... 5 "Definitely stable") for a fall probability,
+    by the cut points ``cuts`` (ascending c1 < c2 < c3 < c4): p >= c4 -> 1, p >= c3 -> 2,
+    p > c2 -> 3, p > c1 -> 4, else 5."""
+    c1, c2, c3, c4 = cuts
+    if p_fall >= c4:
+        return 1
+    if p_fall >= c3:
+        return 2
+    if p_fall > c2:
+        return 3
+    if p_fall > c1:
+        return 4
+    return 5
+
+
+def model_rater(sigma: float) -> str:
+    """The rater name of the IPE, marked as a model so it is never taken for a person."""
+    return f"model:ipe(sigma={sigma:g})"
+
+
+def ipe_ratings(
+    scenes: Mapping[str, Scene] | Iterable[Mapping[str, Any]],
+    sigma: float,
+    *,
+    samples: int = DEFAULT_SAMPLES,
+    seed: int = 0,
+    physics: PhysicsParams = PhysicsParams(),
+    cuts: Sequence[float] = RATING_CUTS,
+) -> list[dict[str, Any]]:
+    """The IPE's answers to a stability study: one record ``{scene_id, rating, rater}``
+    per scene, ``rater`` being ``model:ipe(sigma=...)``.
+
+    ``scenes`` maps scene ids to scenes (they are judged here), or is a list of prediction
+    records with ``scene_id`` and ``p_fall`` (e.g. ``evaluate(...)["predictions"]``) made at ``sigma``.
+    """
+    rater = model_rater(sigma)
+    if isinstance(scenes, Mapping):
+        params = IPEParams(sigma=sigma, samples=samples, seed=seed)
+        items = [
+            (sid, ipe_judge(sc, params, physics, key=sid, label_only=True).p_fall)
+            for sid, sc in scenes.items()
+        ]
+    else:
+        items = [(str(r["scene_id"]), float(r["p_fall"])) for r in scenes]
+    return [{"scene_id": sid, "rating": rating_from_p_fall(p, cuts), "rater": rater} for sid, p in items]
+
+
+# --- evaluation on a dataset ----------------------------------------------------------------
+
+
+def _ipe_task(task: tuple[str, str, IPEParams, PhysicsParams, bool]) -> tuple[str, float, dict[str, Any]]:
+    from .scenes import scene_from_dict
+
+    sid, scene_json, params, physics, label_only = task
+    res = ipe_judge(scene_from_dict(json.loads(scene_json)), params, physics, key=sid, label_only=label_only)
+    return sid, params.sigma, res.to_dict()
+
+
+def _run_ipe(
+    rows: Sequence[tuple[str, str]],
+    params: Sequence[IPEParams],
+    physics: PhysicsParams,
+    label_only: bool,
+    executor: Executor | None,
+    desc: str,
+    progress: bool,
+) -> dict[tuple[str, float], dict[str, Any]]:
+    from tqdm.auto import tqdm
+
+    tasks = [(sid, sc, p, physics, label_only) for p in params for sid, sc in rows]
+    out: dict[tuple[str, float], dict[str, Any]] = {}
+    bar = tqdm(total=len(tasks), desc=desc, unit="scene", disable=not progress)
+    if executor is None:
+        for t in tasks:
+            sid, s, res = _ipe_task(t)
+            out[sid, s] = res
+            bar.update(1)
+    else:
+        for fut in as_completed([executor.submit(_ipe_task, t) for t in tasks]):
+            sid, s, res = fut.result()
+            out[sid, s] = res
+            bar.update(1)
+    bar.close()
+    return out
+
+
+def log_likelihood(n_fall: Sequence[int], samples: int, fell: Sequence[bool]) -> float:
+    """Bernoulli log-likelihood of the outcomes ``fell`` under p = (n_fall + 1/2) / (K + 1), the
+    smoothed fall fraction (so a scene that all samples got wrong costs a finite amount)."""
+    p = (np.asarray(n_fall, dtype=float) + 0.5) / (samples + 1)
+    y = np.asarray(fell, dtype=bool)
+    return float(np.sum(np.where(y, np.log(p), np.log1p(-p))))
+
+
+def metrics(stable: Sequence[bool], p_fall: Sequence[float], threshold: float = 0.5) -> dict[str, Any]:
+    """The learning experiments' scores (teeter.training.metrics) without torch: accuracy with its
+    Wilson 95% CI, balanced accuracy, ROC-AUC, base rate and confusion counts; 'falls' is the
+    positive class and a tower is judged to fall when p_fall >= threshold."""
+    from scipy.stats import binomtest, mannwhitneyu
+
+    stable_a = np.asarray(stable, dtype=bool)
+    p = np.asarray(p_fall, dtype=float)
+    falls, pred = ~stable_a, p >= threshold
+    n = len(stable_a)
+    tp, fn = int((pred & falls).sum()), int((~pred & falls).sum())
+    tn, fp = int((~pred & stable_a).sum()), int((pred & stable_a).sum())
+    correct = tp + tn
+    recalls = ([tp / (tp + fn)] if tp + fn else []) + ([tn / (tn + fp)] if tn + fp else [])
+    ci = binomtest(correct, n).proportion_ci(method="wilson") if n else None
+    n1, n0 = int(falls.sum()), int(stable_a.sum())
+    auc = float(mannwhitneyu(p[falls], p[stable_a]).statistic / (n1 * n0)) if n1 and n0 else None
+    return {
+        "n": n,
+        "accuracy": correct / n if n else None,
+        "ci95": [float(ci.low), float(ci.high)] if ci else [0.0, 1.0],
+        "balanced_accuracy": float(np.mean(recalls)) if recalls else None,
+        "roc_auc": auc,
+        "base_rate_stable": float(stable_a.mean()) if n else None,
+        "majority_accuracy": float(max(stable_a.mean(), falls.mean())) if n else None,
+        "confusion": {"tp": tp, "fp": fp, "tn": tn, "fn": fn},
+    }
+
+
+def score_predictions(preds: Any) -> dict[str, Any]:
+    """``{"pooled": metrics, "groups": {group: metrics}}`` of prediction records (or a DataFrame, e.g. a
+    training run's predictions.csv) with columns scene_id, group, stable, p_fall; groups in the
+    order of GROUP_NAMES."""
+    import pandas as pd
+
+    df = pd.DataFrame(preds)
+    missing = {"group", "stable", "p_fall"} - set(df.columns)
+    if missing:
+        raise BaselineError(
+            f"predictions lack the column(s) {', '.join(sorted(missing))}; need group, stable, p_fall"
+        )
+    present = set(df["group"])
+    order = [g for g in GROUP_NAMES if g in present] + sorted(present - set(GROUP_NAMES))
+    groups = {}
+    for g in order:
+        d = df[df["group"] == g]
+        groups[g] = metrics(d["stable"].astype(bool).to_numpy(), d["p_fall"].to_numpy())
+    return {
+        "pooled": metrics(df["stable"].astype(bool).to_numpy(), df["p_fall"].to_numpy()),
+        "groups": groups,
+    }
+
+
+def load_scores(path: str | Path) -> dict[str, Any]:
+    """Scores from a baseline's JSON, a training run folder (its predictions.csv) or a predictions CSV."""
+    import pandas as pd
+
+    path = Path(path)
+    if path.is_dir():
+        path = path / "predictions.csv"
+    if not path.exists():
+        raise BaselineError(f"{path} does not exist; give a baseline JSON, a run folder or a predictions CSV")
+    if path.suffix == ".json":
+        data = json.loads(path.read_text())
+        if "predictions" in data:
+            return score_predictions(data["predictions"])
+        return data
+    return score_predictions(pd.read_csv(path))
+
+
+def evaluate(
+    data: str | Path,
+    method: str,
+    *,
+    split: str = "test",
+    sigma: float | None = None,
+    samples: int = DEFAULT_SAMPLES,
+    grid: Sequence[float] = SIGMA_GRID,
+    seed: int = 0,
+    workers: int | None = None,
+    progress: bool = True,
+    command: str | None = None,
+) -> dict[str, Any]:
+    """Judge every scene of ``split`` in the dataset ``data`` with ``method`` and score it per group.
+
+    The IPE's sigma is fitted on the train half by maximum likelihood against the labels over
+    ``grid`` unless ``sigma`` is given; the fit runs label-only simulations, the evaluation full
+    ones (so frac_fall is exact). A tower is judged to fall when p_fall >= 0.5.
+    """
+    from .dataset import DatasetError, load_card, load_index
+
+    if method not in METHODS:
+        raise BaselineError(f"unknown baseline {method!r}; valid: {', '.join(METHODS)}")
+    if split not in ("train", "test"):
+        raise BaselineError(f"unknown split {split!r}; valid: train, test")
+    if sigma is not None:
+        IPEParams(sigma=sigma, samples=samples)
+    IPEParams(samples=samples)
+    if method == "ipe" and sigma is None:
+        if not grid:
+            raise BaselineError("the sigma grid is empty; give sigmas > 0 or --noise SIGMA")
+        for s in grid:
+            IPEParams(sigma=s)
+    df = load_index(data)
+    try:
+        physics = PhysicsParams(**load_card(data)["parameters"]["physics"])
+    except (OSError, KeyError, TypeError):
+        raise DatasetError(f"{data}/dataset.json is missing or lacks the physics parameters") from None
+    part = df[df["split"] == split]
+    if part.empty:
+        raise DatasetError(f"{data} has no {split} scenes")
+    rows = list(zip(part["scene_id"], part["scene"], strict=True))
+    params: dict[str, Any] = {"method": method, "split": split, "seed": seed, "physics": asdict(physics)}
+    fit: dict[str, Any] | None = None
+    preds: list[dict[str, Any]] = []
+    workers = workers or os.cpu_count() or 1
+    pool = ProcessPoolExecutor(workers) if (method == "ipe" and workers > 1) else None
+    try:
+        if method == "ipe":
+            if sigma is None:
+                train = df[df["split"] == "train"]
+                if train.empty:
+                    raise DatasetError(f"{data} has no train scenes to fit sigma on; give --noise SIGMA")
+                trows = list(zip(train["scene_id"], train["scene"], strict=True))
+                grid_params = [IPEParams(sigma=float(s), samples=samples, seed=seed) for s in grid]
+                res = _run_ipe(trows, grid_params, physics, True, pool, "fit sigma", progress)
+                fell = [not bool(v) for v in train["stable"]]
+                curve = []
+                for p in grid_params:
+                    n_fall = [res[sid, p.sigma]["n_fall"] for sid, _ in trows]
+                    acc = float(
+                        np.mean([(k / samples >= 0.5) == f for k, f in zip(n_fall, fell, strict=True)])
+                    )
+                    ll = log_likelihood(n_fall, samples, fell)
+                    curve.append(
+                        {"sigma": p.sigma, "log_likelihood": round(ll, 4), "train_accuracy": round(acc, 4)}
+                    )
+                best = max(curve, key=lambda c: (c["log_likelihood"], -c["sigma"]))
+                sigma = float(best["sigma"])
+                fit = {
+                    "by": "maximum likelihood against the train labels",
+                    "n_train": len(trows),
+                    "grid": curve,
+                }
+            p = IPEParams(sigma=float(sigma), samples=samples, seed=seed)
+            res = _run_ipe(rows, [p], physics, False, pool, f"ipe sigma={sigma:g}", progress)
+            for (sid, _), group, stable in zip(rows, part["group"], part["stable"], strict=True):
+                r = res[sid, p.sigma]
+                extra = {k: r[k] for k in ("frac_fall", "redraws", "resets")}
+                preds.append(_prediction(sid, group, bool(stable), r["p_fall"], **extra))
+            params.update({"sigma": float(sigma), "samples": samples, "fitted": fit is not None})
+        else:
+            from tqdm.auto import tqdm
+
+            from .scenes import scene_from_dict
+
+            params["margin_scale"] = MARGIN_SCALE
+
+            for (sid, sc), group, stable in tqdm(
+                list(zip(rows, part["group"], part["stable"], strict=True)),
+                desc="analytic",
+                unit="scene",
+                disable=not progress,
+            ):
+                a = analytic_judge(scene_from_dict(json.loads(sc)))
+                preds.append(
+                    _prediction(
+                        sid,
+                        group,
+                        bool(stable),
+                        analytic_p_fall(a.margin),
+                        margin=_finite(a.margin),
+                        tree=a.tree,
+                    )
+                )
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
+    scores = score_predictions(preds)
+    out: dict[str, Any] = {
+        "model": _model_name(method, params.get("sigma")),
+        "groups": scores["groups"],
+        "pooled": scores["pooled"],
+        "parameters": params,
+    }
+    if fit is not None:
+        out["fit"] = fit
+    out["data"] = str(data)
+    out["command"] = command
+    out["versions"] = _versions()
+    out["predictions"] = preds
+    return out
+
+
+def _prediction(sid: str, group: str, stable: bool, p_fall: float, **extra: Any) -> dict[str, Any]:
+    p = round(float(p_fall), 6)
+    predicted = p < 0.5
+    return {
+        "scene_id": sid,
+        "group": group,
+        "stable": stable,
+        "p_fall": p,
+        "predicted_stable": predicted,
+        "correct": predicted == stable,
+        **extra,
+    }
+
+
+def _model_name(method: str, sigma: float | None) -> str:
+    return model_rater(sigma if sigma is not None else 0.0) if method == "ipe" else "model:analytic"
+
+
+def _versions() -> dict[str, Any]:
+    from importlib.metadata import version
+
+    import scipy
+
+    return {
+        "teeter": __version__,
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "scipy": scipy.__version__,
+        "pybullet": version("pybullet"),
+    }
+
+
+BLOCKS = ("4B", "6B", "10B", "14B")
+COLUMNS = ("2D-Uni", "3D-Uni", "2D-NonUni", "3D-NonUni")
+"""The paper's table layout, as in teeter.experiments: rows by blocks, columns by depth and sizes."""
+
+
+def _pct(x: float | None) -> str:
+    return "–" if x is None else f"{100 * x:.1f}"
+
+
+def grid_table(scores: Mapping[str, Any]) -> str:
+    """Accuracy (%) per group in the paper's layout (blocks x depth/sizes), as the learning
+    experiments print it."""
+    lines = ["| Blocks | " + " | ".join(c.replace("-", " ") for c in COLUMNS) + " |", "|---" * 5 + "|"]
+    for b in BLOCKS:
+        cells = [scores["groups"].get(f"{b}-{c}") for c in COLUMNS]
+        if any(cells):
+            lines.append(f"| {b} | " + " | ".join(_pct(m["accuracy"]) if m else "–" for m in cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def comparison_table(results: Mapping[str, Mapping[str, Any]]) -> str:
+    """One row per group, one accuracy (%) column per judge, the pooled row last: ``results`` maps a
+    column title to scores (``evaluate(...)``, ``load_scores(run folder)``) on the same scenes."""
+    names = list(results)
+    groups: list[str] = []
+    for r in results.values():
+        groups += [g for g in r["groups"] if g not in groups]
+    first = results[names[0]]
+    lines = ["| group | n | " + " | ".join(names) + " |", "|---|---:|" + "---:|" * len(names)]
+    for g in groups:
+        n = next(r["groups"][g]["n"] for r in results.values() if g in r["groups"])
+        cells = [_pct(r["groups"][g]["accuracy"]) if g in r["groups"] else "–" for r in results.values()]
+        lines.append(f"| {g} | {n} | " + " | ".join(cells) + " |")
+    cells = [_pct(r["pooled"]["accuracy"]) for r in results.values()]
+    lines.append(f"| all | {first['pooled']['n']} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def group_table(scores: Mapping[str, Any]) -> str:
+    """One row per group: n, accuracy with its 95% CI, balanced accuracy and ROC-AUC (%), pooled last."""
+    head = "| group | n | accuracy (%) | 95% CI | balanced (%) | ROC-AUC |\n|---|---:|---:|---:|---:|---:|\n"
+    rows = []
+    for g, m in [*scores["groups"].items(), ("all", scores["pooled"])]:
+        auc = "–" if m["roc_auc"] is None else f"{m['roc_auc']:.3f}"
+        ci = f"{_pct(m['ci95'][0])}–{_pct(m['ci95'][1])}"
+        rows.append(
+            f"| {g} | {m['n']} | {_pct(m['accuracy'])} | {ci} | {_pct(m['balanced_accuracy'])} | {auc} |"
+        )
+    return head + "\n".join(rows) + "\n"
+
+
+def write_results(out: str | Path, result: dict[str, Any]) -> tuple[Path, Path]:
+    """Write ``result`` to ``out`` (JSON) and its tables beside it (``.md``), each atomically."""
+    out = Path(out)
+    md = out.with_suffix(".md")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        for path, text in ((out, json.dumps(result, indent=1) + "\n"), (md, _md_report(result))):
+            tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+            tmp.write_text(text)
+            tmp.replace(path)
+    except OSError as e:
+        raise BaselineError(f"cannot write {out}: {e.strerror}") from None
+    return out, md
+
+
+def _md_report(result: dict[str, Any]) -> str:
+    p = result["parameters"]
+    title = result["model"]
+    lines = [f"# {title} on {result['data']} ({p['split']} split)", ""]
+    if result.get("command"):
+        lines += [f"Made by: `{result['command']}`", ""]
+    if p["method"] == "ipe":
+        how = "fitted on the train half by maximum likelihood" if p["fitted"] else "given"
+        lines += [f"sigma = {p['sigma']:g} m ({how}), K = {p['samples']} samples, seed {p['seed']}.", ""]
+        if result.get("fit"):
+            lines += ["| sigma (m) | train log-likelihood | train accuracy (%) |", "|---:|---:|---:|"]
+            lines += [
+                f"| {c['sigma']:g} | {c['log_likelihood']:.2f} | {_pct(c['train_accuracy'])} |"
+                for c in result["fit"]["grid"]
+            ]
+            lines.append("")
+    lines += ["Accuracy (%) in the paper's layout:", "", grid_table(result), group_table(result)]
+    return "\n".join(lines)
+
+
+def plot_margins(
+    predictions: Iterable[Mapping[str, Any]], out: str | Path, tol: float = AGREEMENT_TOL
+) -> Path:
+    """Strip plot of the analytic margin of each tower (x, symmetric log scale) by its Bullet label,
+    with the band |margin| <= tol where the two may disagree; wrong verdicts drawn as crosses."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [p for p in predictions if p.get("margin") is not None]
+    fig, ax = plt.subplots(figsize=(7, 2.6))
+    rng = np.random.default_rng(0)
+    for y, stable in ((1, True), (0, False)):
+        pts = [p for p in rows if p["stable"] == stable]
+        for correct, marker in ((True, "o"), (False, "x")):
+            sel = [p["margin"] for p in pts if p["correct"] == correct]
+            jitter = y + rng.uniform(-0.15, 0.15, len(sel))
+            ax.scatter(
+                sel,
+                jitter,
+                s=14 if correct else 40,
+                marker=marker,
+                alpha=0.7 if correct else 1.0,
+                color="tab:green" if stable else "tab:red",
+                label=None,
+            )
+    ax.axvspan(-tol, tol, color="0.85", zorder=0)
+    ax.axvline(0, color="0.4", lw=0.8)
+    ax.set_xscale("symlog", linthresh=0.001)
+    ax.set_yticks([0, 1], ["falls in Bullet", "stands in Bullet"])
+    ax.set_xlabel(f"analytic stability margin (m); grey: |margin| <= {tol:g} m; x: verdict wrong")
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out

@@ -1,0 +1,232 @@
+"""WebDataset-style tar shards of a dataset folder, so that a million scenes is not a million files.
+
+Each shard ``shard-000000.tar`` holds, per scene and in index order, the members
+``<scene_id>.png`` (the RGB picture), ``<scene_id>.json`` (the scene's index row: label, split,
+geometry and physics record) and, when the dataset has masks, ``<scene_id>.mask.png``. Members
+of one scene are adjacent and share the key before the first dot, as WebDataset expects, so the
+shards read with ``webdataset.WebDataset`` as well as with :func:`iter_shards` (plain tarfile).
+``shards.json`` beside them lists the shards and their scene counts.
+
+Same dataset, same shard bytes: members carry mtime 0, uid/gid 0 and no owner names.
+The output may be a local path or an fsspec URL (``memory://``, ``s3://``... where the fsspec
+backend is installed); only local paths and ``memory://`` are tested here.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import tarfile
+from collections.abc import Iterable, Iterator
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import __version__
+from .dataset import DatasetError, load_card, load_index
+
+MANIFEST = "shards.json"
+JSON_COLUMNS = ("scene", "final_positions", "final_orientations")
+"""Index columns stored as JSON strings in the parquet file; shards keep them as objects."""
+
+
+def _plain(value: Any) -> Any:
+    """JSON-ready: numpy to Python, NaN (parquet's missing value, e.g. a block that never
+    exceeded tau) to None."""
+    if isinstance(value, np.ndarray):
+        return [_plain(v) for v in value.tolist()]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and math.isnan(value):
+        return None
+    return value
+
+
+def _record(row: dict[str, Any]) -> dict[str, Any]:
+    return {
+        k: json.loads(v) if k in JSON_COLUMNS and isinstance(v, str) else _plain(v) for k, v in row.items()
+    }
+
+
+def _member(tar: tarfile.TarFile, name: str, data: bytes) -> None:
+    info = tarfile.TarInfo(name)
+    info.size = len(data)
+    info.mtime = 0
+    info.mode = 0o644
+    tar.addfile(info, io.BytesIO(data))
+
+
+def _fs(url: str | Path) -> tuple[Any, str]:
+    import fsspec
+
+    fs, root = fsspec.core.url_to_fs(str(url))
+    return fs, root.rstrip("/")
+
+
+def write_shards(
+    data: str | Path,
+    out: str | Path,
+    *,
+    per_shard: int = 1000,
+    masks: bool = True,
+    progress: bool = False,
+) -> list[str]:
+    """Write the scenes of dataset folder ``data`` into tar shards of ``per_shard`` scenes in
+    ``out`` (a folder or fsspec URL) and return the shard paths, in order.
+
+    Each shard is written under a temporary name and renamed when complete, and the manifest
+    comes last, so a reader that trusts ``shards.json`` never sees a half-written shard.
+    """
+    from tqdm.auto import tqdm
+
+    if per_shard < 1:
+        raise DatasetError(f"--per-shard must be at least 1 (got {per_shard})")
+    data = Path(data)
+    df = load_index(data)
+    card = load_card(data)
+    fs, root = _fs(out)
+    base = str(out).rstrip("/")
+    try:
+        fs.makedirs(root, exist_ok=True)
+    except OSError as e:
+        raise DatasetError(f"cannot write to {out}: {e.strerror or e}") from None
+    rows = df.to_dict("records")
+    n_shards = max(1, math.ceil(len(rows) / per_shard))
+    paths, counts = [], []
+    bar = tqdm(total=len(rows), desc="shards", unit="scene", disable=not progress)
+    for s in range(n_shards):
+        chunk = rows[s * per_shard : (s + 1) * per_shard]
+        name = f"shard-{s:06d}.tar"
+        buf = io.BytesIO()
+        with tarfile.open(fileobj=buf, mode="w", format=tarfile.USTAR_FORMAT) as tar:
+            for row in chunk:
+                key = row["scene_id"]
+                _member(tar, f"{key}.png", (data / row["image"]).read_bytes())
+                if masks and row.get("mask"):
+                    _member(tar, f"{key}.mask.png", (data / row["mask"]).read_bytes())
+                _member(tar, f"{key}.json", json.dumps(_record(row), sort_keys=True).encode())
+                bar.update(1)
+        tmp = f"{root}/.{name}.tmp"
+        with fs.open(tmp, "wb") as f:
+            f.write(buf.getvalue())
+        fs.mv(tmp, f"{root}/{name}")
+        paths.append(f"{base}/{name}")
+        counts.append(len(chunk))
+    bar.close()
+    manifest = {
+        "made_by": f"teeter {__version__}",
+        "source": str(data),
+        "source_command": card.get("command"),
+        "scenes": len(rows),
+        "per_shard": per_shard,
+        "masks": bool(masks and df.get("mask") is not None and df["mask"].notna().any()),
+        "shards": [{"name": Path(p).name, "scenes": c} for p, c in zip(paths, counts, strict=True)],
+    }
+    with fs.open(f"{root}/{MANIFEST}", "wb") as f:
+        f.write((json.dumps(manifest, indent=2) + "\n").encode())
+    return paths
+
+
+def shard_paths(source: str | Path) -> list[str]:
+    """The shards of a shard folder (from its manifest, in order), or ``source`` itself if it is
+    one tar file."""
+    fs, root = _fs(source)
+    base = str(source).rstrip("/")
+    if root.endswith(".tar"):
+        return [base]
+    manifest = f"{root}/{MANIFEST}"
+    if not fs.exists(manifest):
+        raise DatasetError(f"{source} has no {MANIFEST}; make shards with: teeter shards DIR --out {source}")
+    with fs.open(manifest, "rb") as f:
+        names = [s["name"] for s in json.loads(f.read())["shards"]]
+    return [f"{base}/{n}" for n in names]
+
+
+def _decode(data: bytes) -> np.ndarray:
+    from PIL import Image
+
+    return np.asarray(Image.open(io.BytesIO(data)))
+
+
+def iter_shard(path: str, *, decode: bool = True) -> Iterator[tuple[Any, dict[str, Any]]]:
+    """(image, record) for every scene in one shard, in stored order; ``record['mask_image']`` is
+    the block-id mask when the shard has one. Images are H x W x 3 uint8 arrays (PNG bytes with
+    ``decode=False``); ``record`` is the scene's index row."""
+    fs, p = _fs(path)
+    with fs.open(p, "rb") as f, tarfile.open(fileobj=f, mode="r|") as tar:
+        key, parts = None, {}
+        for member in tar:
+            if not member.isfile():
+                continue
+            base = member.name.rsplit("/", 1)[-1]
+            k, _, ext = base.partition(".")
+            if key is not None and k != key:
+                yield _sample(key, parts, decode)
+                parts = {}
+            key = k
+            parts[ext] = tar.extractfile(member).read()  # type: ignore[union-attr]
+        if key is not None:
+            yield _sample(key, parts, decode)
+
+
+def _sample(key: str, parts: dict[str, bytes], decode: bool) -> tuple[Any, dict[str, Any]]:
+    if "png" not in parts or "json" not in parts:
+        raise DatasetError(f"shard entry {key} lacks its {'png' if 'png' not in parts else 'json'} member")
+    record = json.loads(parts["json"])
+    if "mask.png" in parts:
+        record["mask_image"] = _decode(parts["mask.png"]) if decode else parts["mask.png"]
+    image = _decode(parts["png"]) if decode else parts["png"]
+    return image, record
+
+
+def iter_shards(
+    source: str | Path | Iterable[str], *, decode: bool = True, rank: int = 0, world: int = 1
+) -> Iterator[tuple[Any, dict[str, Any]]]:
+    """(image, record) for every scene of a shard folder (or a list of shard paths).
+
+    ``rank``/``world`` give process ``rank`` of ``world`` every world-th shard, so that data-parallel
+    processes read disjoint parts without coordination.
+    """
+    paths = shard_paths(source) if isinstance(source, str | Path) else list(source)
+    if not 0 <= rank < world:
+        raise ValueError(f"rank must be in 0..{world - 1} (got {rank})")
+    for path in paths[rank::world]:
+        yield from iter_shard(path, decode=decode)
+
+
+def torch_dataset(source: str | Path, *, rank: int = 0, world: int = 1, transform: Any = None) -> Any:
+    """A torch ``IterableDataset`` over the shards yielding (image tensor C x H x W in [0, 1],
+    label 1 for stable); DataLoader workers split this process's shards among themselves."""
+    return _shard_dataset_class()(shard_paths(source)[rank::world], transform)
+
+
+@lru_cache(maxsize=1)
+def _shard_dataset_class() -> type:
+    """``ShardDataset``, built on first use so that importing this module needs no torch."""
+    import torch
+    from torch.utils.data import IterableDataset, get_worker_info
+
+    class ShardDataset(IterableDataset):  # type: ignore[misc]
+        def __init__(self, paths: list[str], transform: Any = None) -> None:
+            self.paths, self.transform = paths, transform
+
+        def __iter__(self) -> Iterator[tuple[Any, int]]:
+            info = get_worker_info()
+            mine = self.paths if info is None else self.paths[info.id :: info.num_workers]
+            for image, record in iter_shards(mine):
+                x = torch.from_numpy(np.array(image)).permute(2, 0, 1).float() / 255
+                if self.transform is not None:
+                    x = self.transform(x)
+                yield x, int(bool(record["stable"]))
+
+    ShardDataset.__module__, ShardDataset.__qualname__ = __name__, "ShardDataset"
+    return ShardDataset
+
+
+def __getattr__(name: str) -> Any:
+    if name == "ShardDataset":  # so that pickle (spawned DataLoader workers) finds the class
+        return _shard_dataset_class()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

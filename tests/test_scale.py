@@ -1,0 +1,278 @@
+"""Beyond one machine: generation on a real Dask cluster on loopback, and tar shards.
+
+The cluster is real: a ``dask scheduler`` and two ``dask worker`` processes started here.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import shutil
+import signal
+import subprocess
+import sys
+import tarfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from teeter.cli import main
+from teeter.dataset import (
+    DatasetError,
+    GenerateConfig,
+    SceneTask,
+    generate,
+    load_index,
+    make_scene,
+    ordered_results,
+)
+from teeter.shards import iter_shards, shard_paths, torch_dataset, write_shards
+
+distributed = pytest.importorskip("distributed", reason="needs dask[distributed]")
+
+GROUPS = ("4B-2D-Uni", "4B-3D-Uni")
+SMALL = GenerateConfig(groups=GROUPS, per_group=6, size=32, seed=5, mask=True)
+DASK = str(Path(sys.executable).parent / "dask")
+if not Path(DASK).exists():
+    DASK = shutil.which("dask") or DASK
+
+
+class Cluster:
+    """A scheduler and ``n`` single-thread workers on 127.0.0.1, each its own process."""
+
+    def __init__(self, tmp: Path, n: int = 2) -> None:
+        self.tmp = tmp
+        tmp.mkdir(parents=True, exist_ok=True)
+        self.logs: list = []
+        self.workers: dict[str, subprocess.Popen] = {}
+        file = tmp / "scheduler.json"
+        self.scheduler = self._spawn(
+            "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard", "--scheduler-file", str(file)
+        )
+        try:
+            self.address = self._wait_address(file)
+            for k in range(n):
+                args = ["--nthreads", "1", "--no-nanny", "--no-dashboard", "--death-timeout", "60"]
+                self.workers[f"w{k}"] = self._spawn("worker", self.address, *args, "--name", f"w{k}")
+            with distributed.Client(self.address, timeout="30s") as client:
+                client.wait_for_workers(n, timeout=120)
+        except BaseException:
+            self.close()
+            raise
+
+    def _spawn(self, *args: str) -> subprocess.Popen:
+        log = (self.tmp / f"{args[0]}-{len(self.logs)}.log").open("wb")
+        self.logs.append(log)
+        return subprocess.Popen([DASK, *args], stdout=log, stderr=subprocess.STDOUT)
+
+    def _wait_address(self, file: Path) -> str:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            if file.exists():
+                try:
+                    return json.loads(file.read_text())["address"]
+                except (json.JSONDecodeError, KeyError):
+                    pass
+            if self.scheduler.poll() is not None:
+                raise RuntimeError("dask scheduler exited at start-up")
+            time.sleep(0.1)
+        raise RuntimeError("dask scheduler did not start")
+
+    def close(self) -> None:
+        for group in (list(self.workers.values()), [self.scheduler]):
+            for proc in group:
+                if proc.poll() is None:
+                    proc.terminate()
+            for proc in group:
+                try:
+                    proc.wait(timeout=5)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
+        for log in self.logs:
+            log.close()
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory):
+    c = Cluster(tmp_path_factory.mktemp("cluster"))
+    yield c
+    c.close()
+
+
+@pytest.fixture(scope="module")
+def local(tmp_path_factory):
+    """The reference: the same dataset made in this process."""
+    out = tmp_path_factory.mktemp("local")
+    generate(out, SMALL, workers=1, progress=False)
+    return out
+
+
+def files(folder: Path) -> dict[str, bytes]:
+    """Every image and mask, and the index, as bytes."""
+    out = {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*.png"))}
+    out["index.parquet"] = (folder / "index.parquet").read_bytes()
+    return out
+
+
+def assert_complete(folder: Path) -> None:
+    """Every group has its scenes once, and each ledger has every candidate exactly once, in order."""
+    df = load_index(folder)
+    assert df["scene_id"].is_unique and len(df) == SMALL.per_group * len(GROUPS)
+    for g in GROUPS:
+        lines = (folder / "work" / f"{g}.jsonl").read_text().splitlines()
+        assert [json.loads(line)["index"] for line in lines] == list(range(len(lines)))
+
+
+def test_generate_on_dask_cluster_equals_local_run_byte_for_byte(cluster, local, tmp_path):
+    out = tmp_path / "dask"
+    args = ["generate", "--out", str(out), "--groups", ",".join(GROUPS), "--per-group", "6", "--size", "32"]
+    args += ["--seed", "5", "--mask", "--workers", "2", "--quiet", "--scheduler", cluster.address]
+    assert main(args) == 0
+    with pytest.raises(ValueError, match="No clients"):
+        distributed.client.default_client()  # cmd_generate closed the client it opened
+    theirs, ours = files(out), files(local)
+    assert sorted(theirs) == sorted(ours)
+    assert any(k.startswith("masks/") for k in ours)
+    for name in ours:
+        assert theirs[name] == ours[name], name
+    assert_complete(out)
+
+
+def test_results_stream_with_at_most_a_window_in_flight(cluster):
+    window = 3
+    submitted = []
+    with distributed.Client(cluster.address, timeout="30s") as client:
+
+        def submit(task):
+            submitted.append(task.index)
+            return client.submit(make_scene, task)
+
+        def endless():
+            k = 0
+            while True:
+                yield SceneTask("4B-2D-Uni", k, 1, 16, False, 0, SMALL.tower, SMALL.physics)
+                k += 1
+
+        seen = []
+        for outcome in ordered_results(submit, endless(), window):
+            seen.append(outcome.index)
+            assert len(submitted) - len(seen) <= window - 1
+            if len(seen) == 2 * window:
+                break
+        assert seen == list(range(2 * window))
+
+
+def test_killing_a_worker_mid_run_loses_and_duplicates_nothing(local, tmp_path):
+    c = Cluster(tmp_path / "c", n=2)
+    out = tmp_path / "killed"
+    try:
+        with distributed.Client(c.address, timeout="30s") as client:
+            errors: list[BaseException] = []
+
+            def run() -> None:
+                try:
+                    generate(out, SMALL, workers=2, executor=client, progress=False)
+                except BaseException as e:  # noqa: BLE001 - handed to the test thread
+                    errors.append(e)
+
+            thread = threading.Thread(target=run)
+            thread.start()
+            victim = c.workers["w0"]
+            deadline = time.monotonic() + 120
+            busy = False
+            while time.monotonic() < deadline and thread.is_alive():
+                addr = {w["name"]: a for a, w in client.scheduler_info()["workers"].items()}.get("w0")
+                ledger = out / "work" / f"{GROUPS[0]}.jsonl"
+                started = ledger.exists() and ledger.stat().st_size > 0
+                busy = bool(addr and client.processing(workers=[addr]).get(addr))
+                if started and busy:
+                    break
+                time.sleep(0.05)
+            assert busy, "the worker to be killed never held a task"
+            os.kill(victim.pid, signal.SIGKILL)
+            thread.join(timeout=300)
+            assert not thread.is_alive() and not errors, errors
+            assert victim.wait(timeout=10) == -signal.SIGKILL
+            assert [w["name"] for w in client.scheduler_info()["workers"].values()] == ["w1"]
+    finally:
+        c.close()
+    assert_complete(out)
+    theirs, ours = files(out), files(local)
+    assert sorted(theirs) == sorted(ours)
+    assert all(theirs[name] == ours[name] for name in ours)
+
+
+# --- shards ---------------------------------------------------------------------------------
+
+
+def test_shards_round_trip_every_scene_with_its_label_image_and_mask(local, tmp_path):
+    out = tmp_path / "shards"
+    paths = write_shards(local, out, per_shard=5)
+    assert [Path(p).name for p in paths] == ["shard-000000.tar", "shard-000001.tar", "shard-000002.tar"]
+    with tarfile.open(paths[0]) as tar:
+        names = tar.getnames()
+    first = load_index(local)["scene_id"].iloc[0]
+    assert names[:3] == [f"{first}.png", f"{first}.mask.png", f"{first}.json"]
+    df = load_index(local).set_index("scene_id")
+    back = list(iter_shards(out))
+    assert sorted(r["scene_id"] for _, r in back) == sorted(df.index)
+    for image, record in back:
+        row = df.loc[record["scene_id"]]
+        assert record["stable"] == bool(row["stable"]) and record["split"] == row["split"]
+        assert record["scene"] == json.loads(row["scene"])
+        assert record["final_positions"] == json.loads(row["final_positions"])
+        exceeded = [None if np.isnan(t) else t for t in row["first_exceeded"]]
+        assert record["first_exceeded"] == exceeded and record["moved"] == list(row["moved"])
+        assert np.array_equal(image, np.asarray(Image.open(local / row["image"])))
+        assert np.array_equal(record["mask_image"], np.asarray(Image.open(local / row["mask"])))
+    manifest = json.loads((out / "shards.json").read_text())
+    assert [s["scenes"] for s in manifest["shards"]] == [5, 5, 2] and manifest["scenes"] == 12
+
+
+def test_shards_are_byte_identical_and_split_disjointly_by_rank(local, tmp_path):
+    a = write_shards(local, tmp_path / "a", per_shard=4)
+    b = write_shards(local, tmp_path / "b", per_shard=4)
+    assert [Path(p).read_bytes() for p in a] == [Path(p).read_bytes() for p in b]
+    ids = [
+        {r["scene_id"] for _, r in iter_shards(tmp_path / "a", rank=k, world=2, decode=False)} for k in (0, 1)
+    ]
+    assert ids[0] and ids[1] and not ids[0] & ids[1]
+    assert ids[0] | ids[1] == set(load_index(local)["scene_id"])
+
+
+def test_shards_write_to_and_read_from_an_fsspec_url(local):
+    paths = write_shards(local, "memory://teeter-test/shards", per_shard=100, masks=False)
+    assert paths == ["memory://teeter-test/shards/shard-000000.tar"]
+    back = list(iter_shards("memory://teeter-test/shards", decode=False))
+    assert len(back) == 12 and all(img.startswith(b"\x89PNG") and "mask_image" not in r for img, r in back)
+
+
+def test_torch_dataset_over_shards_gives_image_tensors_and_labels(local, tmp_path):
+    torch = pytest.importorskip("torch")
+    write_shards(local, tmp_path / "s", per_shard=4)
+    loader = torch.utils.data.DataLoader(torch_dataset(tmp_path / "s"), batch_size=12)
+    x, y = next(iter(loader))
+    assert x.shape == (12, 3, 32, 32) and x.dtype == torch.float32 and 0 <= x.min() and x.max() <= 1
+    assert int(y.sum()) == int(load_index(local)["stable"].sum())
+    two = torch.utils.data.DataLoader(torch_dataset(tmp_path / "s"), batch_size=None, num_workers=2)
+    assert sorted(int(label) for _, label in two) == sorted(int(v) for v in load_index(local)["stable"])
+    assert pickle.loads(pickle.dumps(torch_dataset(tmp_path / "s"))).paths == shard_paths(tmp_path / "s")
+
+
+def test_shards_cli_and_bad_input(local, tmp_path, capsys):
+    assert main(["shards", str(local), "--out", str(tmp_path / "s"), "--per-shard", "7", "--quiet"]) == 0
+    assert len(shard_paths(tmp_path / "s")) == 2
+    assert main(["shards", str(tmp_path / "nothing"), "--out", str(tmp_path / "t")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "no index.parquet" in err
+    with pytest.raises(SystemExit) as e:
+        main(["shards", str(local), "--out", str(tmp_path / "t"), "--per-shard", "0"])
+    assert e.value.code == 2
+    with pytest.raises(DatasetError, match="no shards.json"):
+        list(iter_shards(tmp_path))
