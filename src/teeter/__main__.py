@@ -1,0 +1,5 @@
+"""``python -m teeter`` (and ``torchrun -m teeter``) runs the command line."""
+
+from .cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,237 @@
+"""Image classifiers that map one picture of a tower to the logit of it falling.
+
+The paper's networks (LeNet from scratch; AlexNet and VGG-16 fine-tuned from ImageNet), torchvision's
+ResNet-18, and compact CNNs sized for a 2-core CPU (``towernet`` is the measured default: see
+docs/learning.md and benchmarks/bench_models.py). Every model is wrapped in :class:`StabilityNet`,
+which holds its own input normalisation, so a checkpoint alone is enough to predict.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+DEFAULT_MODEL = "towernet"
+DEFAULT_SIZE = {"towernet": 64, "towernet-s": 64, "towernet-l": 64, "lenet": 64}
+"""Default input size per model; others use 224 (the paper's VGG input), see :func:`default_size`."""
+
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+PLAIN_MEAN = (0.5, 0.5, 0.5)
+PLAIN_STD = (0.25, 0.25, 0.25)
+
+
+class ModelError(ValueError):
+    """An unknown model or weights that cannot be had."""
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    name: str
+    family: str
+    """'compact' (ours), 'lenet', or 'torchvision'."""
+    description: str
+    torchvision_name: str | None = None
+
+
+SPECS: dict[str, ModelSpec] = {
+    "towernet": ModelSpec(
+        "towernet", "compact", "stride-2 stem + 5 conv-BN-ReLU (16-32-64-64-64), avg+max pool"
+    ),
+    "towernet-s": ModelSpec("towernet-s", "compact", "towernet at half width (8-16-32-32-32)"),
+    "towernet-l": ModelSpec("towernet-l", "compact", "towernet at double width (32-64-128-128-128)"),
+    "lenet": ModelSpec("lenet", "lenet", "LeNet-5 style: 2 conv + 3 dense (the paper's from-scratch model)"),
+    "alexnet": ModelSpec("alexnet", "torchvision", "torchvision AlexNet", "alexnet"),
+    "vgg16": ModelSpec("vgg16", "torchvision", "torchvision VGG-16 (the paper's model)", "vgg16"),
+    "resnet18": ModelSpec("resnet18", "torchvision", "torchvision ResNet-18", "resnet18"),
+    "mobilenet_v3_small": ModelSpec(
+        "mobilenet_v3_small", "torchvision", "torchvision MobileNet-V3 small", "mobilenet_v3_small"
+    ),
+}
+MODEL_NAMES = tuple(SPECS)
+
+
+def default_size(model: str) -> int:
+    """The input size a model trains at unless told otherwise."""
+    return DEFAULT_SIZE.get(model, 224)
+
+
+def _check_name(name: str) -> ModelSpec:
+    if name not in SPECS:
+        raise ModelError(f"unknown model {name!r}; choose one of: {', '.join(MODEL_NAMES)}")
+    return SPECS[name]
+
+
+class TowerNet(nn.Module):
+    """A compact CNN: a stride-2 stem, three conv stages, then average and max pooling.
+
+    About 12 MFLOPs per 64 px image at width 16, so an epoch over 8000 pictures takes tens of CPU
+    seconds. Max pooling keeps the strongest local evidence of an overhang wherever it is in the
+    tower; average pooling keeps the overall shape. Works at any input size from 32 px up.
+    """
+
+    def __init__(self, width: int = 16, dropout: float = 0.1) -> None:
+        super().__init__()
+        w = width
+
+        def block(cin: int, cout: int, stride: int = 1) -> list[nn.Module]:
+            return [
+                nn.Conv2d(cin, cout, 3, stride=stride, padding=1, bias=False),
+                nn.BatchNorm2d(cout),
+                nn.ReLU(True),
+            ]
+
+        self.features = nn.Sequential(
+            *block(3, w, stride=2),
+            *block(w, 2 * w),
+            nn.MaxPool2d(2),
+            *block(2 * w, 4 * w),
+            nn.MaxPool2d(2),
+            *block(4 * w, 4 * w),
+            *block(4 * w, 4 * w),
+        )
+        self.head = nn.Sequential(nn.Dropout(dropout), nn.Linear(8 * w, 1))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        f = self.features(x)
+        pooled = torch.cat([f.mean(dim=(2, 3)), f.amax(dim=(2, 3))], dim=1)
+        return self.head(pooled)
+
+
+class LeNet(nn.Module):
+    """LeNet-5 on colour input; an adaptive pool lets it take any size (LeNet saw 32 px digits)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.features = nn.Sequential(
+            nn.Conv2d(3, 6, 5),
+            nn.ReLU(inplace=True),
+            nn.MaxPool2d(2),
+            nn.Conv2d(6, 16, 5),
+            nn.ReLU(inplace=True),
+            nn.MaxPool2d(2),
+            nn.AdaptiveAvgPool2d(5),
+        )
+        self.classifier = nn.Sequential(
+            nn.Flatten(),
+            nn.Linear(16 * 25, 120),
+            nn.ReLU(inplace=True),
+            nn.Linear(120, 84),
+            nn.ReLU(inplace=True),
+            nn.Linear(84, 1),
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.classifier(self.features(x))
+
+
+class StabilityNet(nn.Module):
+    """A body network plus its input normalisation: uint8 or [0, 1] images in, logit of falling out."""
+
+    def __init__(self, body: nn.Module, mean: tuple[float, ...], std: tuple[float, ...]) -> None:
+        super().__init__()
+        self.body = body
+        self.register_buffer("mean", torch.tensor(mean).view(1, 3, 1, 1))
+        self.register_buffer("std", torch.tensor(std).view(1, 3, 1, 1))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if x.dtype == torch.uint8:
+            x = x.float() / 255.0
+        return self.body((x - self.mean) / self.std).squeeze(1)
+
+    @torch.no_grad()
+    def p_fall(self, x: torch.Tensor) -> torch.Tensor:
+        """Probability that each tower falls."""
+        return torch.sigmoid(self.forward(x).float())
+
+
+def weights_file(name: str) -> Path:
+    """Where torchvision keeps (or would download) the ImageNet weights of a model."""
+    from torchvision.models import get_model_weights
+
+    url = get_model_weights(SPECS[name].torchvision_name).DEFAULT.url
+    return Path(torch.hub.get_dir()) / "checkpoints" / Path(url).name
+
+
+def _load_imagenet(name: str, model: nn.Module, pretrained: str | bool) -> str:
+    """Load ImageNet weights into a torchvision model with its 1000-class head; return where from."""
+    path = Path(pretrained) if isinstance(pretrained, str) and pretrained not in ("", "imagenet") else None
+    if path is None:
+        path = weights_file(name)
+        if not path.exists():
+            raise ModelError(
+                f"no ImageNet weights for {name} at {path} and no network here to fetch them; copy "
+                f"{path.name} (from {_weights_url(name)}) there, or pass --pretrained FILE"
+            )
+    elif not path.exists():
+        raise ModelError(
+            f"--pretrained file {path} does not exist; give a torchvision {name} state_dict (.pth)"
+        )
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001 - any unreadable file is the same user error
+        raise ModelError(f"cannot read weights {path}: {type(e).__name__}") from None
+    if isinstance(state, dict) and "state_dict" in state:
+        state = state["state_dict"]
+    try:
+        model.load_state_dict(state)
+    except (RuntimeError, TypeError, AttributeError) as e:
+        first = str(e).strip().splitlines()[0][:160]
+        raise ModelError(f"{path} does not hold {name} ImageNet weights ({first})") from None
+    return str(path)
+
+
+def _weights_url(name: str) -> str:
+    from torchvision.models import get_model_weights
+
+    return get_model_weights(SPECS[name].torchvision_name).DEFAULT.url
+
+
+def _replace_head(name: str, model: nn.Module) -> None:
+    """Swap the 1000-class ImageNet head for one logit (falls / stays)."""
+    if name in ("alexnet", "vgg16"):
+        model.classifier[6] = nn.Linear(model.classifier[6].in_features, 1)
+    elif name == "resnet18":
+        model.fc = nn.Linear(model.fc.in_features, 1)
+    elif name == "mobilenet_v3_small":
+        model.classifier[3] = nn.Linear(model.classifier[3].in_features, 1)
+    else:  # pragma: no cover - SPECS and this function list the same models
+        raise ModelError(f"no head rule for {name}")
+
+
+def build_model(
+    name: str = DEFAULT_MODEL, pretrained: bool | str = False
+) -> tuple[StabilityNet, dict[str, Any]]:
+    """A fresh model and a record of how it was made (name, pretrained or not, weights source).
+
+    ``pretrained`` is False (train from scratch, the default), True (ImageNet weights from the torch
+    cache) or a path to a torchvision state_dict file.
+    """
+    spec = _check_name(name)
+    info: dict[str, Any] = {"model": name, "pretrained": bool(pretrained), "weights": None}
+    if spec.family != "torchvision":
+        if pretrained:
+            raise ModelError(
+                f"{name} has no ImageNet weights; --pretrained works with alexnet, vgg16, resnet18"
+            )
+        width = {"towernet": 16, "towernet-s": 8, "towernet-l": 32}.get(name)
+        body: nn.Module = LeNet() if name == "lenet" else TowerNet(width=width or 16)
+        mean, std = PLAIN_MEAN, PLAIN_STD
+    else:
+        import torchvision
+
+        body = torchvision.models.get_model(spec.torchvision_name, weights=None)
+        if pretrained:
+            info["weights"] = _load_imagenet(name, body, pretrained)
+        _replace_head(name, body)
+        mean, std = IMAGENET_MEAN, IMAGENET_STD
+    info["parameters"] = sum(p.numel() for p in body.parameters())
+    return StabilityNet(body, mean, std), info
+
+
+def count_parameters(model: nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters())

@@ -1,0 +1,751 @@
+"""Train a stability classifier on a dataset's training half and evaluate it on the test half.
+
+A run folder RUN holds (docs/learning.md):
+
+    RUN/config.json       the TrainConfig, the model record (pretrained or not), seeds, device, versions
+    RUN/splits.json       the scene ids used to fit and to validate (all from the training half)
+    RUN/metrics.csv       one row per epoch: train loss/accuracy, validation loss/accuracy, seconds
+    RUN/last.pt           the checkpoint written after every epoch (``--resume`` starts from it)
+    RUN/best.pt           the weights of the epoch with the best validation accuracy
+    RUN/predictions.csv   scene_id, group, stable, p_fall for every evaluated test image
+    RUN/eval.json         accuracy, balanced accuracy, ROC-AUC, Wilson 95% CI, base rate, confusion, per group
+
+The test half is read only by :func:`evaluate`, after training, and never to choose a checkpoint.
+Images are decoded and resized once and cached per (size, group, split) under DATA/cache/.
+Under ``torchrun`` the loop runs DistributedDataParallel (gloo on CPU, nccl on GPU); rank 0 alone writes.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import math
+import os
+import platform
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import torch
+from torch import nn
+
+from . import __version__
+from .dataset import DatasetError, load_index
+from .models import DEFAULT_MODEL, SPECS, ModelError, StabilityNet, build_model, default_size
+
+Z95 = 1.959963984540054
+
+
+class TrainError(ValueError):
+    """Bad training arguments or a run folder that cannot be used."""
+
+
+def default_lr(model: str, pretrained: bool | str) -> float:
+    """Learning rates that train each family reliably with AdamW (measured on the quick data)."""
+    if model in ("alexnet", "vgg16"):
+        return 1e-4 if pretrained else 2e-4
+    if SPECS[model].family == "torchvision":
+        return 3e-4 if pretrained else 1e-3
+    return 3e-3
+
+
+@dataclass
+class TrainConfig:
+    """Everything that decides a training run."""
+
+    data: str
+    out: str
+    train_groups: tuple[str, ...] | None = None
+    """Groups whose training halves are used (None: every group in the dataset)."""
+    test_groups: tuple[str, ...] | None = None
+    """Groups whose test halves :func:`evaluate` scores after training (None: the training groups)."""
+    model: str = DEFAULT_MODEL
+    pretrained: bool | str = False
+    epochs: int = 20
+    size: int | None = None
+    batch_size: int = 64
+    lr: float | None = None
+    weight_decay: float = 1e-4
+    val_fraction: float = 0.1
+    max_train_per_group: int | None = None
+    mirror: bool = True
+    seed: int = 0
+    device: str = "auto"
+    amp: bool | None = None
+    threads: int | None = None
+    """CPU threads for torch (None: 1; see docs/learning.md for why one thread is the default)."""
+
+    def resolved(self) -> TrainConfig:
+        """The config with every default filled in (what is recorded)."""
+        if self.model not in SPECS:
+            raise ModelError(f"unknown model {self.model!r}; choose one of: {', '.join(SPECS)}")
+        return replace(
+            self,
+            size=self.size or default_size(self.model),
+            lr=self.lr if self.lr is not None else default_lr(self.model, self.pretrained),
+            train_groups=tuple(self.train_groups) if self.train_groups else None,
+            test_groups=tuple(self.test_groups) if self.test_groups else None,
+        )
+
+
+@dataclass
+class TrainResult:
+    run: Path
+    best_epoch: int
+    best_val_accuracy: float
+    history: list[dict[str, Any]] = field(default_factory=list)
+    seconds: float = 0.0
+
+
+# --- devices and processes ------------------------------------------------------------------
+
+
+def set_cpu_threads(threads: int | None) -> int:
+    """Use ``threads`` torch threads (default 1) and return it.
+
+    On a 2-core machine shared with other jobs, two OpenMP threads that wait on each other ran a
+    towernet step 10-20x slower than one thread (benchmarks/bench_models.py); one thread per
+    process is also what several torchrun ranks want.
+    """
+    n = threads or 1
+    if torch.get_num_threads() != n:
+        torch.set_num_threads(n)
+    return n
+
+
+def pick_device(name: str = "auto") -> torch.device:
+    """cuda if present, else Apple mps, else cpu; or the one asked for."""
+    if name != "auto":
+        if name.startswith("cuda") and not torch.cuda.is_available():
+            raise TrainError("--device cuda asked for but no CUDA GPU is visible; use --device auto or cpu")
+        return torch.device(name)
+    if torch.cuda.is_available():
+        return torch.device("cuda", int(os.environ.get("LOCAL_RANK", 0)))
+    if getattr(torch.backends, "mps", None) is not None and torch.backends.mps.is_available():
+        return torch.device("mps")
+    return torch.device("cpu")
+
+
+@dataclass(frozen=True)
+class Dist:
+    rank: int = 0
+    world: int = 1
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+
+def init_distributed(device: torch.device) -> Dist:
+    """Join the process group torchrun describes in the environment (a no-op without torchrun)."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return Dist()
+    import torch.distributed as dist
+
+    if device.type == "cuda":
+        torch.cuda.set_device(device)
+    if not dist.is_initialized():
+        dist.init_process_group(backend="nccl" if device.type == "cuda" else "gloo")
+    return Dist(dist.get_rank(), dist.get_world_size())
+
+
+# --- data -----------------------------------------------------------------------------------
+
+
+def select_rows(index: pd.DataFrame, groups: tuple[str, ...] | None, split: str) -> pd.DataFrame:
+    """The rows of one split of some groups, in index order; TrainError for a group not in the data."""
+    have = list(dict.fromkeys(index["group"]))
+    if groups:
+        missing = [g for g in groups if g not in have]
+        if missing:
+            raise TrainError(f"group(s) {', '.join(missing)} not in this dataset; it has {', '.join(have)}")
+    rows = index[(index["split"] == split) & (index["group"].isin(groups or have))]
+    return rows.reset_index(drop=True)
+
+
+def cap_per_group(rows: pd.DataFrame, cap: int | None) -> pd.DataFrame:
+    """At most ``cap`` rows per group, half stable and half not where possible (first by scene id)."""
+    if not cap:
+        return rows
+    keep = []
+    for _, g in rows.groupby("group", sort=False):
+        stable, falls = g[g["stable"]], g[~g["stable"]]
+        ns = min(len(stable), cap // 2 + (cap % 2 if len(falls) < cap // 2 else 0))
+        nf = min(len(falls), cap - ns)
+        keep.append(pd.concat([stable.head(ns), falls.head(nf)]))
+    return pd.concat(keep).sort_index().reset_index(drop=True)
+
+
+def carve_validation(rows: pd.DataFrame, fraction: float, seed: int) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Split training rows into (fit, validation), stratified by group and label, fixed by the seed."""
+    if not 0 <= fraction < 1:
+        raise TrainError(f"--val-fraction must be in [0, 1), got {fraction}")
+    if fraction == 0:
+        return rows.reset_index(drop=True), rows.iloc[:0].reset_index(drop=True)
+    rng = np.random.default_rng([seed, 4241])
+    val_idx: list[int] = []
+    for _, stratum in rows.groupby(["group", "stable"], sort=True):
+        n = len(stratum)
+        k = int(round(fraction * n)) if n >= 2 else 0
+        if k == 0 and n >= 2:
+            k = 1
+        val_idx.extend(rng.choice(stratum.index.to_numpy(), size=k, replace=False).tolist())
+    is_val = rows.index.isin(val_idx)
+    return rows[~is_val].reset_index(drop=True), rows[is_val].reset_index(drop=True)
+
+
+def _decode(path: Path, size: int) -> np.ndarray:
+    from PIL import Image
+
+    with Image.open(path) as im:
+        im = im.convert("RGB")
+        if im.size != (size, size):
+            im = im.resize((size, size), Image.BILINEAR)
+        return np.asarray(im, dtype=np.uint8).transpose(2, 0, 1)
+
+
+def decode_image(path: str | Path, size: int) -> torch.Tensor:
+    """One picture as a 3 x size x size uint8 tensor, prepared exactly as training prepares them."""
+    from PIL import UnidentifiedImageError
+
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"no image file {p}")
+    try:
+        return torch.from_numpy(_decode(p, size).copy())
+    except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as e:
+        raise ValueError(
+            f"cannot read image {p}: not a readable PNG/JPEG picture ({type(e).__name__})"
+        ) from None
+
+
+def _cache_key(data: Path, rows: pd.DataFrame, size: int) -> str:
+    card = data / "dataset.json"
+    params = card.read_text() if card.exists() else ""
+    h = hashlib.sha256()
+    h.update(str(size).encode())
+    h.update(json.dumps(json.loads(params).get("parameters") if params else None, sort_keys=True).encode())
+    h.update("\n".join(rows["image"]).encode())
+    return h.hexdigest()[:16]
+
+
+def load_images(data: str | Path, rows: pd.DataFrame, size: int, progress: bool = False) -> torch.Tensor:
+    """N x 3 x size x size uint8 for ``rows``, via a cache per (size, group, split) under DATA/cache.
+
+    The cache is written only for the (group, split) blocks asked for, so loading training rows never
+    opens a test image. A dataset folder that cannot be written is decoded in memory each time.
+    """
+    from tqdm.auto import tqdm
+
+    data = Path(data)
+    if rows.empty:
+        return torch.zeros((0, 3, size, size), dtype=torch.uint8)
+    index = load_index(data)
+    out = torch.empty((len(rows), 3, size, size), dtype=torch.uint8)
+    for (group, split), block in rows.groupby(["group", "split"], sort=False):
+        full = index[(index["group"] == group) & (index["split"] == split)]
+        key = _cache_key(data, full, size)
+        path = data / "cache" / f"{size}px" / f"{group}-{split}.pt"
+        tensor = None
+        if path.exists():
+            try:
+                saved = torch.load(path, weights_only=True)
+                if saved.get("key") == key:
+                    tensor = saved["images"]
+            except (RuntimeError, OSError, EOFError, KeyError):
+                tensor = None
+        if tensor is None:
+            paths = [data / p for p in full["image"]]
+            bar = tqdm(paths, desc=f"decode {group} {split}", unit="img", disable=not progress, leave=False)
+            tensor = torch.stack([decode_image(p, size) for p in bar])
+            try:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+                torch.save({"key": key, "ids": list(full["scene_id"]), "images": tensor}, tmp)
+                tmp.replace(path)
+            except OSError:
+                pass
+        pos = {sid: i for i, sid in enumerate(full["scene_id"])}
+        where = [pos[s] for s in block["scene_id"]]
+        out[torch.tensor(block.index.to_numpy())] = tensor[torch.tensor(where)]
+    return out
+
+
+def labels_fall(rows: pd.DataFrame) -> torch.Tensor:
+    """1.0 where the tower falls (the positive class), 0.0 where it stands."""
+    return torch.tensor((~rows["stable"].astype(bool)).to_numpy(), dtype=torch.float32)
+
+
+def mirror(images: torch.Tensor, flip: torch.Tensor) -> torch.Tensor:
+    """Left-right mirror the images where ``flip`` is true.
+
+    The mirror image (x -> -x) of a tower is a tower with the same fate under Bullet, and the flipped
+    picture shifted one pixel right is exactly what the renderer draws for it (the shift is the
+    renderer's pixel-centre convention; tests/test_training.py checks both). So the label is kept,
+    and since nothing is cropped no part of the tower ever leaves the picture.
+    """
+    return torch.where(flip.view(-1, 1, 1, 1), images.flip(-1).roll(1, dims=-1), images)
+
+
+# --- metrics --------------------------------------------------------------------------------
+
+
+def wilson(k: int, n: int, z: float = Z95) -> tuple[float, float]:
+    """Wilson score interval for k successes in n trials."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = k / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def roc_auc(falls: np.ndarray, p_fall: np.ndarray) -> float | None:
+    """Area under the ROC curve (Mann-Whitney form, ties counted half); None with one class only."""
+    from scipy.stats import rankdata
+
+    pos = falls.astype(bool)
+    n1, n0 = int(pos.sum()), int((~pos).sum())
+    if n1 == 0 or n0 == 0:
+        return None
+    ranks = rankdata(p_fall)
+    return float((ranks[pos].sum() - n1 * (n1 + 1) / 2) / (n1 * n0))
+
+
+def metrics(stable: np.ndarray, p_fall: np.ndarray, threshold: float = 0.5) -> dict[str, Any]:
+    """Accuracy with its Wilson 95% CI, balanced accuracy, ROC-AUC, base rate and confusion counts.
+
+    The positive class is 'falls'; a tower is predicted to fall when p_fall >= threshold.
+    """
+    stable = np.asarray(stable, dtype=bool)
+    falls = ~stable
+    pred = np.asarray(p_fall) >= threshold
+    n = len(stable)
+    tp, fn = int((pred & falls).sum()), int((~pred & falls).sum())
+    tn, fp = int((~pred & stable).sum()), int((pred & stable).sum())
+    correct = tp + tn
+    recalls = [tp / (tp + fn)] if tp + fn else []
+    recalls += [tn / (tn + fp)] if tn + fp else []
+    lo, hi = wilson(correct, n)
+    return {
+        "n": n,
+        "accuracy": correct / n if n else None,
+        "ci95": [lo, hi],
+        "balanced_accuracy": float(np.mean(recalls)) if recalls else None,
+        "roc_auc": roc_auc(falls, np.asarray(p_fall)),
+        "base_rate_stable": float(stable.mean()) if n else None,
+        "majority_accuracy": float(max(stable.mean(), falls.mean())) if n else None,
+        "confusion": {"tp": tp, "fp": fp, "tn": tn, "fn": fn},
+    }
+
+
+# --- checkpoints ----------------------------------------------------------------------------
+
+
+def _atomic_save(obj: Any, path: Path) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    torch.save(obj, tmp)
+    tmp.replace(path)
+
+
+def load_model(path: str | Path, device: str | torch.device = "cpu") -> tuple[StabilityNet, dict[str, Any]]:
+    """A trained model from a run folder (its best.pt) or a checkpoint file, and its record."""
+    p = Path(path)
+    if p.is_dir():
+        p = p / "best.pt"
+    if not p.exists():
+        raise TrainError(f"no checkpoint at {p}; give a run folder made by 'teeter train' or a .pt file")
+    try:
+        ckpt = torch.load(p, map_location="cpu", weights_only=True)
+        model, _ = build_model(ckpt["model_info"]["model"], pretrained=False)
+        model.load_state_dict(ckpt["model_state"])
+    except (RuntimeError, KeyError, EOFError, OSError, TypeError) as e:
+        raise TrainError(f"{p} is not a teeter checkpoint ({type(e).__name__})") from None
+    model.to(device).eval()
+    meta = {"model_info": ckpt["model_info"], "size": ckpt["size"], "epoch": ckpt["epoch"], "path": str(p)}
+    return model, meta
+
+
+# --- the loop -------------------------------------------------------------------------------
+
+
+def _lr_at(step: int, total: int, base: float) -> float:
+    """Linear warm-up over the first 5% of steps, then cosine down to 5% of the base rate."""
+    warm = max(1, int(0.05 * total))
+    if step < warm:
+        return base * (step + 1) / warm
+    t = (step - warm) / max(1, total - warm)
+    return base * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(1.0, t))))
+
+
+def _versions() -> dict[str, str]:
+    import torchvision
+
+    return {
+        "teeter": __version__,
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "torchvision": torchvision.__version__,
+        "numpy": np.__version__,
+    }
+
+
+def _comparable(cfg: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in cfg.items() if k not in ("epochs", "out", "device", "test_groups", "threads")}
+
+
+@torch.no_grad()
+def predict_tensor(
+    model: nn.Module, images: torch.Tensor, device: torch.device, batch: int = 256
+) -> np.ndarray:
+    """p_fall for a uint8 image tensor, in batches."""
+    was = model.training
+    model.eval()
+    out = []
+    for i in range(0, len(images), batch):
+        x = images[i : i + batch].to(device, non_blocking=True)
+        with _autocast(device):
+            out.append(torch.sigmoid(model(x).float()).cpu())
+    model.train(was)
+    return torch.cat(out).numpy() if out else np.zeros(0)
+
+
+@torch.no_grad()
+def recalibrate_batchnorm(
+    model: nn.Module, images: torch.Tensor, device: torch.device, batch: int = 256
+) -> None:
+    """Set every batch-norm layer's running statistics to the exact mean and variance over ``images``.
+
+    The running averages lag behind weights that change quickly, so on small data the eval-mode
+    network differs from the one being trained and validation accuracy jumps by 20 points from
+    epoch to epoch; one forward pass over the training pictures fixes that (and costs a third of an epoch).
+    """
+    norms = [m for m in model.modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)]
+    if not norms or len(images) == 0:
+        return
+    was = model.training
+    saved = [m.momentum for m in norms]
+    for m in norms:
+        m.reset_running_stats()
+        m.momentum = None
+    model.train()
+    for i in range(0, len(images), batch):
+        with _autocast(device):
+            model(images[i : i + batch])
+    for m, mom in zip(norms, saved, strict=True):
+        m.momentum = mom
+    model.train(was)
+
+
+def _autocast(device: torch.device) -> Any:
+    if device.type == "cuda":
+        dtype = torch.bfloat16 if torch.cuda.is_bf16_supported() else torch.float16
+        return torch.autocast("cuda", dtype=dtype)
+    return torch.autocast("cpu", enabled=False)
+
+
+def train(
+    config: TrainConfig,
+    *,
+    resume: bool = False,
+    progress: bool = True,
+    stop_after: int | None = None,
+) -> TrainResult:
+    """Train on the training half of ``config.train_groups``; write the run folder; return its summary.
+
+    ``stop_after`` ends the call after that many epochs of this call, as a kill would (for tests and
+    time-boxed runs); ``resume=True`` continues from RUN/last.pt.
+    """
+    from tqdm.auto import tqdm
+
+    cfg = config.resolved()
+    if cfg.model not in SPECS:
+        raise ModelError(f"unknown model {cfg.model!r}; choose one of: {', '.join(SPECS)}")
+    if cfg.epochs < 1 or cfg.batch_size < 1:
+        raise TrainError("--epochs and --batch-size must be at least 1")
+    if not 16 <= cfg.size <= 1024:
+        raise TrainError(f"--size must be 16 to 1024 px, got {cfg.size}")
+    device = pick_device(cfg.device)
+    set_cpu_threads(cfg.threads)
+    dist = init_distributed(device)
+    use_amp = device.type == "cuda" if cfg.amp is None else bool(cfg.amp and device.type == "cuda")
+    run = Path(cfg.out)
+    record = json.loads(json.dumps(asdict(cfg)))
+
+    index = load_index(cfg.data)
+    train_rows = cap_per_group(select_rows(index, cfg.train_groups, "train"), cfg.max_train_per_group)
+    if train_rows.empty:
+        raise TrainError(f"no training scenes in {cfg.data} for groups {cfg.train_groups}")
+    assert (train_rows["split"] == "train").all()
+    fit_rows, val_rows = carve_validation(train_rows, cfg.val_fraction, cfg.seed)
+
+    torch.manual_seed(cfg.seed)
+    model, info = build_model(cfg.model, cfg.pretrained)
+    model.to(device)
+    if device.type == "cuda":
+        torch.backends.cudnn.benchmark = True
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    scaler = torch.amp.GradScaler("cuda", enabled=use_amp and not torch.cuda.is_bf16_supported())
+
+    start_epoch, history, best = 0, [], {"epoch": -1, "val_accuracy": -1.0, "val_loss": math.inf}
+    last = run / "last.pt"
+    if resume and last.exists():
+        ckpt = torch.load(last, map_location="cpu", weights_only=False)
+        if _comparable(ckpt["config"]) != _comparable(record):
+            diff = sorted(k for k in _comparable(record) if ckpt["config"].get(k) != record.get(k))
+            raise TrainError(
+                f"{run} was trained with other settings ({', '.join(diff)} differ); use another --out"
+            )
+        model.load_state_dict(ckpt["model_state"])
+        opt.load_state_dict(ckpt["optimizer"])
+        scaler.load_state_dict(ckpt["scaler"])
+        start_epoch, history, best = ckpt["epoch"] + 1, ckpt["history"], ckpt["best"]
+    elif not resume and last.exists():
+        raise TrainError(f"{run} already holds a run; pass --resume to continue it or choose another --out")
+
+    if dist.main:
+        run.mkdir(parents=True, exist_ok=True)
+        meta = {
+            "config": record,
+            "model_info": info,
+            "pretrained": bool(cfg.pretrained),
+            "device": str(device),
+            "amp": use_amp,
+            "world_size": dist.world,
+            "seeds": {"torch": cfg.seed, "split": [cfg.seed, 4241], "epoch": "seed * 1000 + epoch"},
+            "counts": {"fit": len(fit_rows), "validation": len(val_rows), "train_half": len(train_rows)},
+            "versions": _versions(),
+            "threads": torch.get_num_threads(),
+        }
+        (run / "config.json").write_text(json.dumps(meta, indent=2) + "\n")
+        splits = {"fit": list(fit_rows["scene_id"]), "validation": list(val_rows["scene_id"])}
+        (run / "splits.json").write_text(json.dumps(splits) + "\n")
+
+    x_fit = load_images(cfg.data, fit_rows, cfg.size, progress=progress and dist.main).to(device)
+    y_fit = labels_fall(fit_rows).to(device)
+    x_val = load_images(cfg.data, val_rows, cfg.size).to(device)
+    y_val = labels_fall(val_rows)
+
+    net: nn.Module = model
+    if dist.world > 1:
+        from torch.nn.parallel import DistributedDataParallel
+
+        net = DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
+    from torch.utils.data import DistributedSampler
+
+    sampler = DistributedSampler(range(len(fit_rows)), num_replicas=dist.world, rank=dist.rank, seed=cfg.seed)
+    per_rank = len(sampler)
+    steps = max(1, math.ceil(per_rank / cfg.batch_size))
+    total = cfg.epochs * steps
+    loss_fn = nn.BCEWithLogitsLoss()
+    bar = tqdm(
+        total=total,
+        initial=start_epoch * steps,
+        desc=f"train {cfg.model}",
+        unit="step",
+        disable=not (progress and dist.main),
+        dynamic_ncols=True,
+    )
+    t_start = time.time()
+    done_now = 0
+    for epoch in range(start_epoch, cfg.epochs):
+        t0 = time.time()
+        torch.manual_seed(cfg.seed * 1000 + epoch)
+        gen = torch.Generator().manual_seed(cfg.seed * 1000 + epoch)
+        sampler.set_epoch(epoch)
+        order = torch.as_tensor(list(iter(sampler)))
+        net.train()
+        sum_loss = sum_correct = seen = 0.0
+        for s in range(steps):
+            idx = order[s * cfg.batch_size : (s + 1) * cfg.batch_size]
+            if len(idx) == 0:
+                continue
+            x, y = x_fit[idx.to(device)], y_fit[idx.to(device)]
+            if cfg.mirror:
+                x = mirror(x, (torch.rand(len(idx), generator=gen) < 0.5).to(device))
+            for g in opt.param_groups:
+                g["lr"] = _lr_at(epoch * steps + s, total, cfg.lr)
+            with _autocast(device):
+                logits = net(x)
+                loss = loss_fn(logits.float(), y)
+            opt.zero_grad(set_to_none=True)
+            scaler.scale(loss).backward()
+            scaler.step(opt)
+            scaler.update()
+            sum_loss += float(loss.detach()) * len(idx)
+            sum_correct += float(((logits.detach() >= 0).float() == y).sum())
+            seen += len(idx)
+            bar.update(1)
+            bar.set_postfix(
+                epoch=f"{epoch + 1}/{cfg.epochs}",
+                loss=f"{sum_loss / seen:.3f}",
+                acc=f"{sum_correct / seen:.3f}",
+            )
+        row = {
+            "epoch": epoch,
+            "train_loss": sum_loss / max(seen, 1),
+            "train_accuracy": sum_correct / max(seen, 1),
+        }
+        if dist.main:
+            recalibrate_batchnorm(model, x_fit, device)
+            if len(val_rows):
+                p = predict_tensor(model, x_val, device)
+                yv = y_val.numpy()
+                pc = np.clip(p, 1e-7, 1 - 1e-7)
+                row["val_loss"] = float(-np.mean(yv * np.log(pc) + (1 - yv) * np.log(1 - pc)))
+                row["val_accuracy"] = float(np.mean((p >= 0.5) == (yv == 1)))
+            else:
+                row["val_loss"], row["val_accuracy"] = row["train_loss"], row["train_accuracy"]
+            row["seconds"] = round(time.time() - t0, 3)
+            history.append(row)
+            bar.set_postfix(
+                epoch=f"{epoch + 1}/{cfg.epochs}",
+                loss=f"{row['train_loss']:.3f}",
+                val_acc=f"{row['val_accuracy']:.3f}",
+            )
+            ckpt_model = {
+                "model_state": model.state_dict(),
+                "model_info": info,
+                "size": cfg.size,
+                "epoch": epoch,
+            }
+            improved = row["val_accuracy"] > best["val_accuracy"] or (
+                row["val_accuracy"] == best["val_accuracy"] and row["val_loss"] < best["val_loss"]
+            )
+            if improved:
+                best = {"epoch": epoch, "val_accuracy": row["val_accuracy"], "val_loss": row["val_loss"]}
+                _atomic_save(ckpt_model, run / "best.pt")
+            _atomic_save(
+                {
+                    **ckpt_model,
+                    "optimizer": opt.state_dict(),
+                    "scaler": scaler.state_dict(),
+                    "config": record,
+                    "history": history,
+                    "best": best,
+                },
+                last,
+            )
+            _write_metrics(run / "metrics.csv", history)
+        done_now += 1
+        if stop_after is not None and done_now >= stop_after:
+            break
+    bar.close()
+    if dist.world > 1:
+        import torch.distributed as tdist
+
+        tdist.barrier()
+    return TrainResult(run, best["epoch"], best["val_accuracy"], history, time.time() - t_start)
+
+
+def _write_metrics(path: Path, history: list[dict[str, Any]]) -> None:
+    cols = ["epoch", "train_loss", "train_accuracy", "val_loss", "val_accuracy", "seconds"]
+    tmp = path.with_name(f".{path.name}.tmp")
+    with tmp.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=cols)
+        w.writeheader()
+        for r in history:
+            w.writerow({c: r.get(c) for c in cols})
+    tmp.replace(path)
+
+
+# --- evaluation -----------------------------------------------------------------------------
+
+
+def evaluate(
+    run: str | Path,
+    data: str | Path,
+    groups: tuple[str, ...] | None = None,
+    *,
+    split: str = "test",
+    device: str = "auto",
+    write: bool = True,
+    threads: int | None = None,
+) -> dict[str, Any]:
+    """Score a run's best checkpoint on one split of ``groups``; write predictions.csv and eval.json.
+
+    Returns ``{"pooled": metrics, "groups": {group: metrics}, "model": ..., "pretrained": ...}``.
+    """
+    run = Path(run)
+    dev = pick_device(device)
+    set_cpu_threads(threads)
+    model, meta = load_model(run, dev)
+    rows = select_rows(load_index(data), groups, split)
+    if rows.empty:
+        raise TrainError(f"no {split} scenes in {data} for groups {groups}")
+    p = predict_tensor(model, load_images(data, rows, meta["size"]), dev)
+    preds = pd.DataFrame(
+        {
+            "scene_id": rows["scene_id"],
+            "group": rows["group"],
+            "stable": rows["stable"].astype(bool),
+            "p_fall": p,
+        }
+    )
+    out = {
+        "model": meta["model_info"]["model"],
+        "pretrained": bool(meta["model_info"]["pretrained"]),
+        "size": meta["size"],
+        "best_epoch": meta["epoch"],
+        "split": split,
+        "pooled": metrics(preds["stable"].to_numpy(), p),
+        "groups": {
+            g: metrics(d["stable"].to_numpy(), d["p_fall"].to_numpy())
+            for g, d in preds.groupby("group", sort=False)
+        },
+    }
+    if write:
+        preds.to_csv(run / "predictions.csv", index=False, float_format="%.6f")
+        (run / "eval.json").write_text(json.dumps(out, indent=2) + "\n")
+    return out
+
+
+def train_and_evaluate(config: TrainConfig, *, resume: bool = False, progress: bool = True) -> dict[str, Any]:
+    """Train (or finish training), then evaluate on the test halves of ``test_groups``."""
+    cfg = config.resolved()
+    result = train(cfg, resume=resume, progress=progress)
+    if int(os.environ.get("RANK", "0")) != 0:
+        return {}
+    ev = evaluate(
+        cfg.out, cfg.data, cfg.test_groups or cfg.train_groups, device=cfg.device, threads=cfg.threads
+    )
+    ev["train_seconds"] = round(result.seconds, 2)
+    ev["best_val_accuracy"] = result.best_val_accuracy
+    (Path(cfg.out) / "eval.json").write_text(json.dumps(ev, indent=2) + "\n")
+    return ev
+
+
+def predict_images(model_path: str | Path, images: list[str], device: str = "cpu") -> list[dict[str, Any]]:
+    """p_fall for picture files, after checking every one can be read (so nothing is half-printed)."""
+    set_cpu_threads(None)
+    model, meta = load_model(model_path, device)
+    tensors = [decode_image(p, meta["size"]) for p in images]
+    p = predict_tensor(model, torch.stack(tensors), torch.device(device)) if tensors else np.zeros(0)
+    return [
+        {"image": str(path), "p_fall": round(float(q), 6), "falls": bool(q >= 0.5)}
+        for path, q in zip(images, p, strict=True)
+    ]
+
+
+__all__ = [
+    "DatasetError",
+    "TrainConfig",
+    "TrainError",
+    "TrainResult",
+    "carve_validation",
+    "evaluate",
+    "load_images",
+    "load_model",
+    "metrics",
+    "mirror",
+    "predict_images",
+    "train",
+    "train_and_evaluate",
+    "wilson",
+]
