@@ -67,7 +67,12 @@ def cmd_generate(args: argparse.Namespace) -> int:
     command = "teeter " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:] else None
     try:
         index = generate(
-            args.out, config, workers=args.workers, executor=executor, progress=not args.quiet, command=command
+            args.out,
+            config,
+            workers=args.workers,
+            executor=executor,
+            progress=not args.quiet,
+            command=command,
         )
     finally:
         if executor is not None:
@@ -389,13 +394,24 @@ def build_parser() -> argparse.ArgumentParser:
     g = sub.add_parser("generate", help="make a dataset of labelled, rendered towers")
     g.add_argument("--out", required=True, help="dataset folder (created; rerun to resume)")
     g.add_argument("--groups", default="all", help="'all' or comma-separated names like 4B-2D-Uni")
-    g.add_argument("--per-group", type=_positive("--per-group"), default=100, help="scenes per group (default 100)")
-    g.add_argument("--size", type=int, default=DEFAULT_SIZE, help=f"image size in px (default {DEFAULT_SIZE})")
+    g.add_argument(
+        "--per-group", type=_positive("--per-group"), default=100, help="scenes per group (default 100)"
+    )
+    g.add_argument(
+        "--size", type=int, default=DEFAULT_SIZE, help=f"image size in px (default {DEFAULT_SIZE})"
+    )
     g.add_argument("--seed", type=int, default=0, help="seed (default 0)")
-    g.add_argument("--workers", type=_positive("--workers"), default=None, help="processes (default: all cores)")
+    g.add_argument(
+        "--workers", type=_positive("--workers"), default=None, help="processes (default: all cores)"
+    )
     g.add_argument("--natural", action="store_true", help="keep the natural stable rate instead of 50/50")
     g.add_argument("--mask", action="store_true", help="also write a per-pixel block-id mask per scene")
-    g.add_argument("--nudges", type=int, default=1, help="~1 mm nudge re-simulations per scene to flag fragile labels (0: off)")
+    g.add_argument(
+        "--nudges",
+        type=int,
+        default=1,
+        help="~1 mm nudge re-simulations per scene to flag fragile labels (0: off)",
+    )
     g.add_argument("--size-sigma", type=float, default=0.1, help="NonUni scale sigma (default 0.1)")
     g.add_argument("--size-delta", type=float, default=0.2, help="NonUni truncation delta (default 0.2)")
     g.add_argument("--scheduler", default=None, help="Dask scheduler address tcp://HOST:PORT to run on")
@@ -431,7 +447,9 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("render", help="render a scene file exactly as the dataset does")
     r.add_argument("scene", help="scene JSON file")
     r.add_argument("--out", required=True, help="PNG to write")
-    r.add_argument("--size", type=int, default=DEFAULT_SIZE, help=f"image size in px (default {DEFAULT_SIZE})")
+    r.add_argument(
+        "--size", type=int, default=DEFAULT_SIZE, help=f"image size in px (default {DEFAULT_SIZE})"
+    )
     r.add_argument("--mask", default=None, help="also write the block-id mask PNG here")
     r.set_defaults(func=cmd_render)
 
