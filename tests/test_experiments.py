@@ -10,26 +10,14 @@ from pathlib import Path
 
 import pytest
 
+from conftest import TINY_GROUPS as GROUPS
 from teeter import paper
-from teeter.dataset import GenerateConfig, generate, load_index
+from teeter.dataset import load_index
 from teeter.experiments import Preset, grid_frame, latex_table, reproduce
 from teeter.scenes import GROUP_NAMES
 from teeter.training import TrainError
 
-GROUPS = ("4B-2D-Uni", "10B-3D-Uni")
 PAPER_TEX = Path(__file__).resolve().parents[2] / "shared" / "paper" / "to-fall-or-not-to-fall.tex"
-
-
-def tiny_dataset(factory: pytest.TempPathFactory) -> Path:
-    """2 groups x 8 scenes at 32 px, shared by the test files of one session (generate resumes)."""
-    out = factory.getbasetemp() / "teeter-tiny-data"
-    generate(out, GenerateConfig(groups=GROUPS, per_group=8, size=32, nudges=0), workers=1, progress=False)
-    return out
-
-
-@pytest.fixture(scope="session")
-def data(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return tiny_dataset(tmp_path_factory)
 
 
 # --- the paper's numbers --------------------------------------------------------------------

@@ -15,7 +15,7 @@ CHROMIUM = Path("/usr/bin/chromium")
 if not CHROMIUM.exists():
     pytest.fail("the browser tests need Debian's chromium: apt-get install -y chromium", pytrace=False)
 
-from test_study import Server, study_data  # noqa: E402
+from test_study import Server, order, study_data  # noqa: E402
 
 expect = sync_api.expect
 NAME = {n: f"{n} {name}" for n, name, _ in RATINGS}
@@ -53,14 +53,6 @@ def server(study):
     srv = Server(study[0])
     yield srv
     srv.stop()
-
-
-def order(db: Path, subject: int) -> list[str]:
-    with sqlite3.connect(db) as con:
-        rows = con.execute(
-            "SELECT scene_id FROM assignments WHERE subject_id = ? ORDER BY position", (subject,)
-        )
-        return [r[0] for r in rows]
 
 
 def stored(db: Path, subject: int) -> list[tuple]:

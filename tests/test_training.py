@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 import torch
 
+from conftest import TINY_GROUPS as GROUPS
 from teeter import cli
-from teeter.dataset import GenerateConfig, generate, load_index
+from teeter.dataset import load_index
 from teeter.physics import simulate
 from teeter.rendering import render
 from teeter.scenes import Block, Scene, scene_from_dict
@@ -32,20 +33,6 @@ from teeter.training import (
     train,
     wilson,
 )
-
-GROUPS = ("4B-2D-Uni", "10B-3D-Uni")
-
-
-def tiny_dataset(factory: pytest.TempPathFactory) -> Path:
-    """2 groups x 8 scenes at 32 px, shared by the test files of one session (generate resumes)."""
-    out = factory.getbasetemp() / "teeter-tiny-data"
-    generate(out, GenerateConfig(groups=GROUPS, per_group=8, size=32, nudges=0), workers=1, progress=False)
-    return out
-
-
-@pytest.fixture(scope="session")
-def data(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return tiny_dataset(tmp_path_factory)
 
 
 def _config(data: Path, out: Path, **over: object) -> TrainConfig:
