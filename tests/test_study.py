@@ -551,3 +551,151 @@ def test_binarizing_and_binning_rules() -> None:
     ex = human_credit(r, st, "exclude")
     assert ex.isna().tolist() == [False, False, True, False, False] * 2
     assert model_bin(pd.Series([1.0, 0.85, 0.61, 0.5, 0.39, 0.15, 0.0])).tolist() == [1, 1, 2, 3, 4, 5, 5]
+
+
+# --- model raters -------------------------------------------------------------------------------------
+
+# Model p_fall per worked-out scene; by the cut points (.1, .35, .65, .9) the ratings are
+#   4B-2D-Uni: S1 .05 -> 5, S2 .50 -> 3, U1 .95 -> 1, U2 .20 -> 4   credits 1, .5 (or left out), 1, 0
+#   4B-3D-Uni: S1 .05 -> 5, S2 .20 -> 4, U1 .70 -> 2, U2 .40 -> 3   credits 1, 1, 1, .5 (or left out)
+MODEL_P = {
+    "2D-S1": 0.05, "2D-S2": 0.50, "2D-U1": 0.95, "2D-U2": 0.20,
+    "3D-S1": 0.05, "3D-S2": 0.20, "3D-U1": 0.70, "3D-U2": 0.40,
+}  # fmt: skip
+
+
+def baseline_json(path: Path, names: dict[str, str], sigma: float = 0.02, drop: str | None = None) -> Path:
+    """A results file in the form ``teeter baseline ipe --out`` writes, with the p_fall above."""
+    preds = [{"scene_id": names[k], "p_fall": p} for k, p in MODEL_P.items() if k != drop]
+    preds.append({"scene_id": "4B-2D-Uni-999999", "p_fall": 0.5})  # not in the study: ignored
+    path.write_text(
+        json.dumps(
+            {"model": f"model:ipe(sigma={sigma:g})", "parameters": {"sigma": sigma}, "predictions": preds}
+        )
+    )
+    return path
+
+
+def test_add_model_stores_one_rating_per_assigned_scene_as_a_model(rated, tmp_path: Path, capsys) -> None:
+    db, _, names = rated
+    with sqlite3.connect(db) as c:
+        c.execute("DROP TABLE model_ratings")  # a study file made before model raters existed
+        subjects_before = c.execute("SELECT * FROM subjects ORDER BY id").fetchall()
+    src = baseline_json(tmp_path / "ipe.json", names)
+    assert cli.main(["study", "add-model", "--db", str(db), "--ratings", str(src)]) == 0
+    assert "model:ipe(sigma=0.02): 8 ratings" in capsys.readouterr().out
+    with sqlite3.connect(db) as c:
+        rows = c.execute("SELECT rater, scene_id, rating, p_fall FROM model_ratings").fetchall()
+        assigned = {r[0] for r in c.execute("SELECT DISTINCT scene_id FROM assignments")}
+        assert c.execute("SELECT * FROM subjects ORDER BY id").fetchall() == subjects_before
+    assert len(rows) == len(assigned) == 8 and {r[1] for r in rows} == assigned
+    assert {r[0] for r in rows} == {"model:ipe(sigma=0.02)"}
+    by_name = {k: {r[1]: r[2] for r in rows}[sid] for k, sid in names.items()}
+    assert by_name == {
+        "2D-S1": 5,
+        "2D-S2": 3,
+        "2D-U1": 1,
+        "2D-U2": 4,
+        "3D-S1": 5,
+        "3D-S2": 4,
+        "3D-U1": 2,
+        "3D-U2": 3,
+    }
+    assert len(pd.read_csv(_export(db, tmp_path))) == 8  # the export holds people's answers only
+
+
+def _export(db: Path, tmp_path: Path) -> Path:
+    out = tmp_path / "export.csv"
+    assert cli.main(["study", "export", "--db", str(db), "--out", str(out)]) == 0
+    return out
+
+
+@pytest.mark.parametrize(
+    ("cannot_tell", "m2d", "m3d", "overall"),
+    [("half", 62.5, 87.5, 75.0), ("exclude", 200 / 3, 100.0, 500 / 6)],
+)
+def test_analyze_reports_model_raters_apart_from_humans(
+    rated, tmp_path: Path, cannot_tell, m2d, m3d, overall
+) -> None:
+    db, run, names = rated
+    analyze(db, tmp_path / "before", run, cannot_tell=cannot_tell, command="x")
+    assert (
+        cli.main(
+            [
+                "study",
+                "add-model",
+                "--db",
+                str(db),
+                "--ratings",
+                str(baseline_json(tmp_path / "a.json", names)),
+            ]
+        )
+        == 0
+    )
+    analyze(db, tmp_path / "after", run, cannot_tell=cannot_tell, command="x")
+    before = json.loads((tmp_path / "before" / "summary.json").read_text())
+    after = json.loads((tmp_path / "after" / "summary.json").read_text())
+    assert before.pop("model_raters") == {}
+    raters = after.pop("model_raters")
+    assert after == before  # every human (and --predictions model) number, subjects included, unchanged
+    (rater,) = raters
+    assert rater == "model:ipe(sigma=0.02)"
+    r = raters[rater]
+    pg = {x["group"]: x for x in r["per_group"]}
+    assert pg["4B-2D-Uni"]["accuracy"] == pytest.approx(m2d) and pg["4B-3D-Uni"]["accuracy"] == pytest.approx(
+        m3d
+    )
+    assert r["overall"] == pytest.approx(overall)
+    assert r["histogram"] == [1, 1, 2, 2, 2]  # ratings 5 3 1 4 / 5 4 2 3
+    table = pd.read_csv(tmp_path / "after" / "per_group.csv")
+    old = pd.read_csv(tmp_path / "before" / "per_group.csv")
+    pd.testing.assert_frame_equal(table[old.columns], old)
+    assert table.set_index("group").loc["4B-2D-Uni", rater] == pytest.approx(m2d)
+    md = (tmp_path / "after" / "report.md").read_text()
+    assert "## Model raters (models that answered the study; not subjects)" in md
+    h2d = before["per_group"][0]
+    assert f"| 4B-2D-Uni | {h2d['human']:.1f} | {h2d['answers']} | {m2d:.1f} |" in md
+    assert "subjects" in md and f"from 1 of {before['subjects']} subjects" in md
+
+
+def test_add_model_bad_input_exits_2_and_stores_nothing(rated, tmp_path: Path, capsys) -> None:
+    db, _, names = rated
+    no_preds = tmp_path / "np.json"
+    no_preds.write_text(json.dumps({"model": "model:ipe(sigma=0.01)", "groups": {}}))
+    not_json = tmp_path / "x.json"
+    not_json.write_text("{")
+    cases = [
+        (tmp_path / "missing.json", "not found"),
+        (no_preds, "no 'predictions'"),
+        (not_json, "as JSON"),
+        (
+            baseline_json(tmp_path / "short.json", names, drop="3D-U2"),
+            "no prediction for 1 of the 8 assigned",
+        ),
+    ]
+    for path, message in cases:
+        assert cli.main(["study", "add-model", "--db", str(db), "--ratings", str(path)]) == 2, path
+        err = capsys.readouterr().err
+        assert message in err and "Traceback" not in err and err.count("\n") == 1, err
+    with sqlite3.connect(db) as c:
+        assert c.execute("SELECT COUNT(*) FROM model_ratings").fetchone()[0] == 0
+    good = baseline_json(tmp_path / "ok.json", names)
+    assert cli.main(["study", "add-model", "--db", str(db), "--ratings", str(good)]) == 0
+    assert cli.main(["study", "add-model", "--db", str(db), "--ratings", str(good)]) == 2
+    assert "already has ratings from model:ipe(sigma=0.02)" in capsys.readouterr().err
+    with sqlite3.connect(db) as c:
+        assert c.execute("SELECT COUNT(*) FROM model_ratings").fetchone()[0] == 8
+
+
+def test_a_real_ipe_baseline_answers_the_study(rated, data: Path, tmp_path: Path, capsys) -> None:
+    """sigma 0 reproduces the labels, so the IPE rates every image 1 or 5 and is right on all of them."""
+    db, _, _ = rated
+    out = tmp_path / "ipe.json"
+    base = ["baseline", "ipe", "--data", str(data), "--noise", "0", "--samples", "1", "--workers", "1"]
+    assert cli.main([*base, "--out", str(out), "--quiet"]) == 0
+    assert cli.main(["study", "add-model", "--db", str(db), "--ratings", str(out)]) == 0
+    analyze(db, tmp_path / "rep", command="x")
+    s = json.loads((tmp_path / "rep" / "summary.json").read_text())
+    r = s["model_raters"]["model:ipe(sigma=0)"]
+    assert [x["accuracy"] for x in r["per_group"]] == [100.0, 100.0] and r["images"] == 8
+    assert r["histogram"][1:4] == [0, 0, 0] and r["histogram"][0] == r["histogram"][4] == 4

@@ -363,6 +363,15 @@ def cmd_study_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_study_add_model(args: argparse.Namespace) -> int:
+    from .study import add_model
+
+    command = "teeter " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:] else None
+    rater, n = add_model(args.db, args.ratings, command=command)
+    print(f"{rater}: {n} ratings added to {args.db} (a model rater, not a subject)")
+    return 0
+
+
 def cmd_study_analyze(args: argparse.Namespace) -> int:
     from .study import analyze
 
@@ -548,6 +557,10 @@ def build_parser() -> argparse.ArgumentParser:
     sx.add_argument("--db", required=True, help="study database")
     sx.add_argument("--out", required=True, help="CSV file to write")
     sx.set_defaults(func=cmd_study_export)
+    sm = ss.add_parser("add-model", help="let a model answer every assigned image, as a model rater")
+    sm.add_argument("--db", required=True, help="study database")
+    sm.add_argument("--ratings", required=True, help="baseline JSON from teeter baseline ... --out FILE.json")
+    sm.set_defaults(func=cmd_study_add_model)
     sa = ss.add_parser("analyze", help="the paper's human-versus-model analysis as Markdown and HTML")
     sa.add_argument("--db", required=True, help="study database")
     sa.add_argument("--predictions", default=None, help="run folder or CSV/parquet with scene_id, p_fall")

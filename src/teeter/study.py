@@ -68,6 +68,17 @@ CREATE TABLE answers (
     FOREIGN KEY (subject_id, scene_id) REFERENCES assignments(subject_id, scene_id)
 );
 """
+_MODEL_SCHEMA = """
+CREATE TABLE IF NOT EXISTS model_ratings (
+    rater TEXT NOT NULL CHECK (rater LIKE 'model:%'),
+    scene_id TEXT NOT NULL REFERENCES scenes(scene_id),
+    rating INTEGER NOT NULL CHECK (rating BETWEEN 1 AND 5),
+    p_fall REAL NOT NULL, source TEXT NOT NULL, command TEXT NOT NULL, added_at TEXT NOT NULL,
+    PRIMARY KEY (rater, scene_id)
+);
+"""
+"""Model raters live apart from ``subjects``: they have no token, so never a participant link, and are
+never counted as subjects. Created on first use, so study files made before it still open."""
 
 
 class StudyError(ValueError):
@@ -213,7 +224,7 @@ def create_study(
     try:
         with closing(sqlite3.connect(tmp, isolation_level=None)) as con:
             con.execute("PRAGMA journal_mode = WAL")
-            con.executescript(_SCHEMA)
+            con.executescript(_SCHEMA + _MODEL_SCHEMA)
             con.execute("BEGIN")
             con.executemany("INSERT INTO study VALUES (?, ?)", [(k, json.dumps(v)) for k, v in meta.items()])
             con.executemany(
@@ -580,6 +591,114 @@ def serve(
         sock.close()
 
 
+# --- model raters ---------------------------------------------------------------------------------
+
+
+def add_model(db: str | Path, ratings: str | Path, *, command: str | None = None) -> tuple[str, int]:
+    """Let a model answer the study: rate every distinct scene assigned to people once, from a
+    baseline JSON (``teeter baseline ... --out FILE.json``) whose ``predictions`` give p_fall per scene,
+    by the documented cut points (:data:`teeter.baselines.RATING_CUTS`). Stored in ``model_ratings``
+    under a ``model:...`` rater name; returns (rater, ratings stored)."""
+    from .baselines import ipe_ratings, rating_from_p_fall
+
+    path = Path(ratings)
+    if not path.is_file():
+        raise StudyError(
+            f"ratings {ratings} not found; write one with: teeter baseline ipe ... --out FILE.json"
+        )
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise StudyError(f"cannot read ratings {path} as JSON: {e}") from None
+    preds = data.get("predictions") if isinstance(data, dict) else None
+    if not isinstance(preds, list) or not preds:
+        raise StudyError(f"{path} has no 'predictions'; give a JSON written by teeter baseline ... --out")
+    try:
+        by_id = {str(r["scene_id"]): float(r["p_fall"]) for r in preds}
+    except (KeyError, TypeError, ValueError):
+        raise StudyError(f"{path}: each prediction needs scene_id and a numeric p_fall") from None
+    if not all(0.0 <= p <= 1.0 for p in by_id.values()):
+        raise StudyError(f"{path}: p_fall must be numbers between 0 and 1")
+    sigma = (data.get("parameters") or {}).get("sigma")
+    name = str(data.get("model") or "")
+    if sigma is None and not name.startswith("model:"):
+        raise StudyError(f"{path} names no model ('model: model:...') and no IPE sigma; not a baseline file")
+    with closing(connect(db)) as con:
+        assigned = [r[0] for r in con.execute("SELECT DISTINCT scene_id FROM assignments ORDER BY scene_id")]
+        missing = [s for s in assigned if s not in by_id]
+        if missing:
+            raise StudyError(
+                f"{path} has no prediction for {len(missing)} of the {len(assigned)} assigned scenes "
+                f"(e.g. {missing[0]}); run the baseline on the study's dataset"
+            )
+        records = [{"scene_id": s, "p_fall": by_id[s]} for s in assigned]
+        if sigma is not None:
+            rated = ipe_ratings(records, float(sigma))
+        else:
+            rated = [{"scene_id": s, "rating": rating_from_p_fall(by_id[s]), "rater": name} for s in assigned]
+        rater = rated[0]["rater"]
+        con.executescript(_MODEL_SCHEMA)
+        with _write(con):
+            if con.execute("SELECT 1 FROM model_ratings WHERE rater = ? LIMIT 1", (rater,)).fetchone():
+                raise StudyError(f"{db} already has ratings from {rater}; a rater is added once")
+            now, cmd = _now(), command or _command()
+            con.executemany(
+                "INSERT INTO model_ratings VALUES (?, ?, ?, ?, ?, ?, ?)",
+                [
+                    (rater, r["scene_id"], r["rating"], by_id[r["scene_id"]], str(path), cmd, now)
+                    for r in rated
+                ],
+            )
+    return rater, len(rated)
+
+
+def model_ratings_frame(db: str | Path) -> pd.DataFrame:
+    """Every model rater's answers (rater, scene_id, rating, p_fall, group, stable); empty for a study
+    without any (also one made before model raters existed)."""
+    cols = ["rater", "scene_id", "rating", "p_fall", "group", "stable"]
+    with closing(connect(db)) as con:
+        if not con.execute(
+            "SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'model_ratings'"
+        ).fetchone():
+            return pd.DataFrame(columns=cols)
+        rows = con.execute(
+            "SELECT m.rater, m.scene_id, m.rating, m.p_fall, s.grp AS 'group', s.stable FROM model_ratings m"
+            " JOIN scenes s ON s.scene_id = m.scene_id ORDER BY m.rater, m.scene_id"
+        ).fetchall()
+    df = pd.DataFrame([dict(r) for r in rows], columns=cols)
+    df["stable"] = df["stable"].astype(bool)
+    return df
+
+
+def _model_raters(
+    db: str | Path, ans: pd.DataFrame, counted: pd.DataFrame, cannot_tell: str, groups: list[str]
+) -> dict[str, dict[str, Any]]:
+    """Per model rater, scored once per image on exactly the images people's counted answers cover;
+    its rating histogram is over the images people have rated so far."""
+    mr = model_ratings_frame(db)
+    out: dict[str, dict[str, Any]] = {}
+    seen = set(counted["scene_id"])
+    for rater, f in mr.groupby("rater", sort=True):
+        rated = f[f["scene_id"].isin(set(ans["scene_id"]))]
+        hist = [int((rated["rating"] == k).sum()) for k in range(1, 6)]
+        f = f[f["scene_id"].isin(seen)].copy()
+        f["credit"] = human_credit(f["rating"], f["stable"], cannot_tell)
+        f = f[f["credit"].notna()]
+        per = []
+        for g in groups:
+            fg = f[f["group"] == g]
+            per.append(
+                {"group": g, "images": len(fg), "accuracy": fg["credit"].mean() * 100 if len(fg) else None}
+            )
+        out[str(rater)] = {
+            "overall": f["credit"].mean() * 100 if len(f) else None,
+            "images": len(f),
+            "per_group": per,
+            "histogram": hist,
+        }
+    return out
+
+
 # --- export ---------------------------------------------------------------------------------------
 
 EXPORT_COLUMNS = [
@@ -785,6 +904,7 @@ def analyze(
                 corr[col].append({"value": v, "r": r, "p": pval, "answers": n})
     galleries = _galleries(ans, model)
     overall_h, overall_m, _ = acc(counted)
+    raters = _model_raters(db, ans, counted, cannot_tell, [r["group"] for r in per_group])
     summary = {
         "teeter_version": __version__,
         "command": command or _command(),
@@ -805,10 +925,14 @@ def analyze(
         "correlation": corr,
         "galleries": {k: v["scene_id"].tolist() for k, v in galleries.items()},
         "response_ms_median": _median_ms(ans),
+        "model_raters": raters,
     }
     data_dir = Path(data or meta["data"])
     figures = _figures(per_param, hist_h, hist_m, with_p, galleries, data_dir, figs, gallery)
-    pd.DataFrame(per_group).to_csv(out / "per_group.csv", index=False)
+    table = pd.DataFrame(per_group)
+    for rater, r in raters.items():
+        table[rater] = [x["accuracy"] for x in r["per_group"]]
+    table.to_csv(out / "per_group.csv", index=False)
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_jsonable) + "\n")
     blocks = _report_blocks(summary, figures, galleries, gallery)
     (out / "report.md").write_text(_markdown(blocks))
@@ -1128,6 +1252,38 @@ def _report_blocks(
                 b.append(("p", ", ".join(f"`{x}`" for x in frame["scene_id"])))
             else:
                 b.append(("p", "None."))
+    raters = s.get("model_raters") or {}
+    if raters:
+        names = list(raters)
+        b.append(("h2", "Model raters (models that answered the study; not subjects)"))
+        b.append(
+            (
+                "p",
+                "Each model rater answered every assigned image once on the same 1-5 scale (p_fall by the "
+                "cut points of `teeter.baselines.RATING_CUTS`); it is scored once per image on the images "
+                "people rated, with the same binarization. These numbers are kept out of every human number.",
+            )
+        )
+        rows = [["Group", "Human (%)", "Ratings"] + [f"{n} (%)" for n in names] + ["Images"]]
+        for i, r in enumerate(s["per_group"]):
+            rows.append(
+                [r["group"], _pct(r["human"]), str(r["answers"])]
+                + [_pct(raters[n]["per_group"][i]["accuracy"]) for n in names]
+                + [str(raters[names[0]]["per_group"][i]["images"])]
+            )
+        rows.append(
+            ["Overall", _pct(s["overall"]["human"]), str(s["answers_counted"])]
+            + [_pct(raters[n]["overall"]) for n in names]
+            + [str(raters[names[0]]["images"])]
+        )
+        b.append(("table", rows))
+        rows = [["Rating", "Human ratings"] + names]
+        for k, (n, name, _) in enumerate(RATINGS):
+            rows.append(
+                [f"{n} {name}", str(s["histogram"]["human"][k])]
+                + [str(raters[m]["histogram"][k]) for m in names]
+            )
+        b.append(("table", rows))
     b.append(("p", f"Made by `{s['command']}` with teeter {s['teeter_version']}; numbers in summary.json."))
     return b
 
