@@ -22,6 +22,20 @@ _SHORTCUTS = {
 }
 
 
+def versions(*packages: str) -> dict[str, str | None]:
+    """teeter's, Python's and the named distributions' versions: the record every output keeps."""
+    import platform
+    from importlib.metadata import PackageNotFoundError, version
+
+    out: dict[str, str | None] = {"teeter": __version__, "python": platform.python_version()}
+    for name in packages:
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            out[name] = None
+    return out
+
+
 def __getattr__(name: str) -> Any:
     if name in _SHORTCUTS:
         return getattr(import_module(f".{_SHORTCUTS[name]}", __name__), name)

@@ -17,7 +17,6 @@ import hashlib
 import json
 import math
 import os
-import platform
 from collections.abc import Iterable, Mapping, Sequence
 from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field, replace
@@ -26,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from . import __version__
+from . import versions
 from .physics import PhysicsParams, simulate
 from .scenes import CONTACT_TOL, GROUP_NAMES, Block, Scene, boxes_overlap
 
@@ -667,7 +666,7 @@ def evaluate(
         out["fit"] = fit
     out["data"] = str(data)
     out["command"] = command
-    out["versions"] = _versions()
+    out["versions"] = versions("numpy", "scipy", "pybullet")
     out["predictions"] = preds
     return out
 
@@ -688,20 +687,6 @@ def _prediction(sid: str, group: str, stable: bool, p_fall: float, **extra: Any)
 
 def _model_name(method: str, sigma: float | None) -> str:
     return model_rater(sigma if sigma is not None else 0.0) if method == "ipe" else "model:analytic"
-
-
-def _versions() -> dict[str, Any]:
-    from importlib.metadata import version
-
-    import scipy
-
-    return {
-        "teeter": __version__,
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-        "scipy": scipy.__version__,
-        "pybullet": version("pybullet"),
-    }
 
 
 BLOCKS = ("4B", "6B", "10B", "14B")

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import json
 import os
-import platform
 import sys
 import time
 from collections import deque
@@ -31,7 +30,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from . import __version__
+from . import __version__, versions
 from .physics import PhysicsParams, SimResult, is_fragile, simulate
 from .rendering import DEFAULT_SIZE, render
 from .scenes import GROUPS, Scene, TowerParams, block_rng, parse_group, sample_tower, scene_from_dict
@@ -454,8 +453,6 @@ def write_index(
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    from ._bullet import pb as pybullet
-
     records, groups_card = [], {}
     for group in config.groups:
         rows = _read_ledger(out / "work" / f"{group}.jsonl")
@@ -486,14 +483,7 @@ def write_index(
         "made_by": f"teeter {__version__}",
         "command": command or _command_for(config, out),
         "parameters": json.loads(json.dumps(asdict(config))),
-        "versions": {
-            "teeter": __version__,
-            "python": platform.python_version(),
-            "pybullet": getattr(pybullet, "__version__", None) or _dist_version("pybullet"),
-            "numpy": np.__version__,
-            "pandas": pd.__version__,
-            "pyarrow": pa.__version__,
-        },
+        "versions": versions("pybullet", "numpy", "pandas", "pyarrow"),
         "counts": {
             "scenes": len(df),
             "stable": int(df["stable"].sum()),
@@ -506,15 +496,6 @@ def write_index(
     }
     _atomic_write(out / "dataset.json", (json.dumps(card, indent=2) + "\n").encode())
     return out / "index.parquet"
-
-
-def _dist_version(name: str) -> str | None:
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version(name)
-    except PackageNotFoundError:
-        return None
 
 
 def _command_for(config: GenerateConfig, out: Path) -> str:

@@ -22,7 +22,6 @@ import hashlib
 import json
 import math
 import os
-import platform
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -33,7 +32,7 @@ import pandas as pd
 import torch
 from torch import nn
 
-from . import __version__
+from . import versions
 from .dataset import DatasetError, load_index
 from .models import DEFAULT_MODEL, SPECS, ModelError, StabilityNet, build_model, default_size
 
@@ -384,18 +383,6 @@ def _lr_at(step: int, total: int, base: float) -> float:
     return base * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(1.0, t))))
 
 
-def _versions() -> dict[str, str]:
-    import torchvision
-
-    return {
-        "teeter": __version__,
-        "python": platform.python_version(),
-        "torch": torch.__version__,
-        "torchvision": torchvision.__version__,
-        "numpy": np.__version__,
-    }
-
-
 def _comparable(cfg: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in cfg.items() if k not in ("epochs", "out", "device", "test_groups", "threads")}
 
@@ -520,7 +507,7 @@ def train(
             "world_size": dist.world,
             "seeds": {"torch": cfg.seed, "split": [cfg.seed, 4241], "epoch": "seed * 1000 + epoch"},
             "counts": {"fit": len(fit_rows), "validation": len(val_rows), "train_half": len(train_rows)},
-            "versions": _versions(),
+            "versions": versions("torch", "torchvision", "numpy"),
             "threads": torch.get_num_threads(),
         }
         (run / "config.json").write_text(json.dumps(meta, indent=2) + "\n")
