@@ -417,7 +417,7 @@ def _index_rows(group: str, rows: list[dict[str, Any]], config: GenerateConfig) 
     out = []
     for r in taken:
         sim = r["sim"]
-        lo, hi = scene_from_dict(r["scene"]).bounds()
+        lo, hi = scene_from_dict(r["scene"], check=False).bounds()
         out.append(
             {
                 "scene_id": r["scene_id"],

@@ -188,8 +188,10 @@ def validate(scene: Scene) -> None:
 # --- the scene file -------------------------------------------------------------------------
 
 
-def scene_from_dict(data: Any) -> Scene:
-    """Parse the scene-file form ``{"blocks": [{"size", "position", "orientation"}, ...]}``."""
+def scene_from_dict(data: Any, *, check: bool = True) -> Scene:
+    """Parse the scene-file form ``{"blocks": [{"size", "position", "orientation"}, ...]}``.
+
+    ``check=False`` skips ``validate`` (its pairwise box tests), for scenes this package wrote."""
     if not isinstance(data, dict) or not isinstance(data.get("blocks"), list):
         raise SceneError('scene must be a JSON object with a list "blocks"')
     blocks = []
@@ -207,7 +209,8 @@ def scene_from_dict(data: Any) -> Scene:
         blocks.append(Block(size, pos, quat))  # type: ignore[arg-type]
     meta = data.get("meta") if isinstance(data.get("meta"), dict) else {}
     scene = Scene(blocks, meta)
-    validate(scene)
+    if check:
+        validate(scene)
     return scene
 
 
