@@ -64,7 +64,7 @@ def cmd_generate(args: argparse.Namespace) -> int:
     executor = None
     if args.scheduler:
         executor = _dask_client(args.scheduler)
-    command = "teeter " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:] else None
+    command = _command_line(args)
     try:
         index = generate(
             args.out,
@@ -161,7 +161,7 @@ def cmd_baseline(args: argparse.Namespace) -> int:
         seed=args.seed,
         workers=args.workers,
         progress=not args.quiet,
-        command=_command_line(),
+        command=_command_line(args),
     )
     out, md = write_results(args.out, result)
     p = result["pooled"]
@@ -234,8 +234,9 @@ def _pretrained_arg(value: str | None) -> bool | str:
     return False if value is None else (True if value == "imagenet" else value)
 
 
-def _command_line() -> str:
-    return "teeter " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+def _command_line(args: argparse.Namespace) -> str:
+    """The command as typed, for the record an output keeps (``main(argv)`` passes its own argv)."""
+    return " ".join(["teeter", *(shlex.quote(a) for a in args.argv)])
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -319,7 +320,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         workers=args.workers,
         pretrained=_pretrained_arg(args.pretrained),
         progress=not args.quiet,
-        command=_command_line(),
+        command=_command_line(args),
     )
     for name in ("report.md", "report.html", "results.json"):
         print(Path(args.out) / name)
@@ -332,7 +333,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 def cmd_study_create(args: argparse.Namespace) -> int:
     from .study import create_study
 
-    command = "teeter " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:] else None
+    command = _command_line(args)
     subjects = create_study(
         args.data, args.db, subjects=args.subjects, per_group=args.per_group, seed=args.seed, command=command
     )
@@ -366,7 +367,7 @@ def cmd_study_export(args: argparse.Namespace) -> int:
 def cmd_study_add_model(args: argparse.Namespace) -> int:
     from .study import add_model
 
-    command = "teeter " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:] else None
+    command = _command_line(args)
     rater, n = add_model(args.db, args.ratings, command=command)
     print(f"{rater}: {n} ratings added to {args.db} (a model rater, not a subject)")
     return 0
@@ -375,7 +376,7 @@ def cmd_study_add_model(args: argparse.Namespace) -> int:
 def cmd_study_analyze(args: argparse.Namespace) -> int:
     from .study import analyze
 
-    command = "teeter " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:] else None
+    command = _command_line(args)
     report = analyze(
         args.db,
         args.out,
@@ -583,6 +584,7 @@ def main(argv: list[str] | None = None) -> int:
 
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)
     try:
         return int(args.func(args) or 0)
     except (UsageError, SceneError, DatasetError, ValueError, FileNotFoundError) as e:

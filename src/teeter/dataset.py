@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import json
 import os
-import sys
 import time
 from collections import deque
 from collections.abc import Callable, Iterator
@@ -310,7 +309,7 @@ def generate(
     started = time.time()
     try:
         ledgers = {g: _read_ledger(out / "work" / f"{g}.jsonl") for g in config.groups}
-        done = sum(min(_wanted(r, config)[2], config.per_group) for r in ledgers.values())
+        done = sum(_wanted(r, config)[2] for r in ledgers.values())
         bar = tqdm(
             total=len(config.groups) * config.per_group,
             initial=done,
@@ -546,7 +545,3 @@ def get_sim(data: str | Path, scene_id: str) -> dict[str, Any]:
         "final_positions": json.loads(row["final_positions"]),
         "final_orientations": json.loads(row["final_orientations"]),
     }
-
-
-def python_command() -> str:
-    return " ".join([Path(sys.argv[0]).name, *sys.argv[1:]])

@@ -81,7 +81,7 @@ def _texture_path() -> str:
     return str(path)
 
 
-def _matrices(scene: Scene, size: int) -> tuple[list[float], list[float]]:
+def _matrices(scene: Scene) -> tuple[list[float], list[float]]:
     """View and projection matrices that centre the tower and make it fill the image."""
     lo, hi = scene.bounds()
     lo[2] = max(lo[2], 0.0)
@@ -140,7 +140,7 @@ def render(scene: Scene, size: int = DEFAULT_SIZE, *, frame: Scene | None = None
             )
             pb.changeVisualShape(body, -1, textureUniqueId=tex, rgbaColor=[1, 1, 1, 1], physicsClientId=cid)
             bodies[body] = k
-        view, proj = _matrices(frame or scene, size)
+        view, proj = _matrices(frame or scene)
         _, _, rgba, _, seg = pb.getCameraImage(
             size,
             size,

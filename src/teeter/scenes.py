@@ -269,7 +269,10 @@ about half stand (docs/generation.md): balancing by rejection then wastes few si
 
 def block_rng(seed: int, group: Group, index: int) -> np.random.Generator:
     """The random stream of one candidate scene, derived from (seed, group, index) alone."""
-    gid = GROUPS.index(group) if group in GROUPS else hash(group.name) % 1000
+    if group in GROUPS:
+        gid = GROUPS.index(group)
+    else:  # a group of the caller's own: a fixed id (hash() is salted per process)
+        gid = 1000 + 4 * group.n_blocks + 2 * DEPTHS.index(group.depth) + SIZINGS.index(group.sizes)
     return np.random.default_rng([seed, gid, index])
 
 
@@ -306,19 +309,16 @@ def sample_tower(group: Group, rng: np.random.Generator, params: TowerParams = T
             quat = (0.0, 0.0, 0.0, 1.0)
             if rng.random() < 0.5:
                 ext, quat = (dims[1], dims[0], dims[2]), _quat_z90()
-            dims_local = dims
         elif u < params.p_stand + params.p_across:
             # long axis along y (the viewing direction): local z becomes world y
             s = math.sqrt(0.5)
             quat = (s, 0.0, 0.0, s)
             ext = (dims[0], dims[2], dims[1])
-            dims_local = dims
         else:
             # long axis along x (across the image)
             s = math.sqrt(0.5)
             quat = (0.0, s, 0.0, s)
             ext = (dims[2], dims[1], dims[0])
-            dims_local = dims
         if i == 0:
             cx, cy = rng.normal(0, 0.02), 0.0
         else:
@@ -337,6 +337,6 @@ def sample_tower(group: Group, rng: np.random.Generator, params: TowerParams = T
         for fx0, fx1, fy0, fy1, top in footprints:
             if min(x1, fx1) - max(x0, fx0) > CONTACT_TOL and min(y1, fy1) - max(y0, fy0) > CONTACT_TOL:
                 base = max(base, top)
-        blocks.append(Block(tuple(dims_local), (cx, cy, base + ext[2] / 2), quat))  # type: ignore[arg-type]
+        blocks.append(Block(tuple(dims), (cx, cy, base + ext[2] / 2), quat))  # type: ignore[arg-type]
         footprints.append((x0, x1, y0, y1, base + ext[2]))
     return Scene(blocks, {"group": group.name})
