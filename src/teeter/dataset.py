@@ -526,20 +526,25 @@ def load_card(data: str | Path) -> dict[str, Any]:
     return json.loads((Path(data) / "dataset.json").read_text())
 
 
-def get_scene(data: str | Path, scene_id: str) -> Scene:
-    """The stored geometry of one scene of a dataset."""
+def _row(data: str | Path, scene_id: str) -> pd.Series:
     df = load_index(data)
     row = df[df["scene_id"] == scene_id]
     if row.empty:
         some = ", ".join(df["scene_id"].head(3))
         raise DatasetError(f"no scene {scene_id!r} in {data} (ids look like {some}, ...)")
-    return scene_from_dict(json.loads(row.iloc[0]["scene"]))
+    return row.iloc[0]
+
+
+def get_scene(data: str | Path, scene_id: str) -> Scene:
+    """The stored geometry of one scene of a dataset."""
+    return scene_from_dict(json.loads(_row(data, scene_id)["scene"]))
 
 
 def get_sim(data: str | Path, scene_id: str) -> dict[str, Any]:
-    """The stored physics record of one scene (final state included)."""
-    row = load_index(data).set_index("scene_id").loc[scene_id]
+    """The stored geometry and physics record of one scene (final state included)."""
+    row = _row(data, scene_id)
     return {
+        "scene": scene_from_dict(json.loads(row["scene"])),
         "stable": bool(row["stable"]),
         "n_moved": int(row["n_moved"]),
         "final_positions": json.loads(row["final_positions"]),

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .dataset import get_scene, get_sim, load_index
+from .dataset import get_sim, load_index
 from .physics import SimResult, final_scene, simulate
 from .rendering import render
 from .scenes import Scene
@@ -25,8 +25,8 @@ def show_scene(
 
 def show_dataset_scene(data: str | Path, scene_id: str, out: str | Path, size: int = 320) -> Path:
     """``show_scene`` for a stored scene, from its stored physics record (no re-simulation)."""
-    scene = get_scene(data, scene_id)
     rec = get_sim(data, scene_id)
+    scene = rec["scene"]
     final = None
     if not rec["stable"]:
         final = scene.moved_to(rec["final_positions"], rec["final_orientations"])
