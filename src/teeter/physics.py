@@ -205,11 +205,6 @@ def is_fragile(
     )
 
 
-def label(scene: Scene, params: PhysicsParams = PhysicsParams()) -> bool:
-    """True when the tower stands (the label-only run)."""
-    return simulate(scene, params, label_only=True).stable
-
-
 def final_scene(scene: Scene, result: SimResult) -> Scene:
     """The tower as it stands (or lies) at the end of the simulation, for pictures."""
     return scene.moved_to(result.final_positions, result.final_orientations)
