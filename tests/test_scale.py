@@ -31,7 +31,7 @@ from teeter.dataset import (
     make_scene,
     ordered_results,
 )
-from teeter.shards import iter_shards, shard_paths, torch_dataset, write_shards
+from teeter.shards import iter_shards, read_manifest, shard_paths, write_shards
 
 distributed = pytest.importorskip("distributed", reason="needs dask[distributed]")
 
@@ -253,16 +253,107 @@ def test_shards_write_to_and_read_from_an_fsspec_url(local):
     assert len(back) == 12 and all(img.startswith(b"\x89PNG") and "mask_image" not in r for img, r in back)
 
 
-def test_torch_dataset_over_shards_gives_image_tensors_and_labels(local, tmp_path):
+def test_shard_stream_gives_every_scene_as_training_prepares_it(local, tmp_path):
     torch = pytest.importorskip("torch")
+    from teeter.training import ShardStream, decode_image
+
     write_shards(local, tmp_path / "s", per_shard=4)
-    loader = torch.utils.data.DataLoader(torch_dataset(tmp_path / "s"), batch_size=12)
-    x, y = next(iter(loader))
-    assert x.shape == (12, 3, 32, 32) and x.dtype == torch.float32 and 0 <= x.min() and x.max() <= 1
-    assert int(y.sum()) == int(load_index(local)["stable"].sum())
-    two = torch.utils.data.DataLoader(torch_dataset(tmp_path / "s"), batch_size=None, num_workers=2)
-    assert sorted(int(label) for _, label in two) == sorted(int(v) for v in load_index(local)["stable"])
-    assert pickle.loads(pickle.dumps(torch_dataset(tmp_path / "s"))).paths == shard_paths(tmp_path / "s")
+    paths = shard_paths(tmp_path / "s")
+    df = load_index(local).set_index("scene_id")
+    everything = list(ShardStream(paths, size=24, ids=True))
+    assert sorted(sid for *_, sid, _ in everything) == sorted(df.index)
+    for x, stable, sid, group in everything:
+        assert torch.equal(x, decode_image(local / df.loc[sid, "image"], 24)), sid
+        assert stable == int(df.loc[sid, "stable"]) and group == df.loc[sid, "group"]
+    train = set(df.index[df["split"] == "train"])
+    kw = dict(size=24, split="train", val_fraction=0.5, seed=1, ids=True)
+    fit = [sid for *_, sid, _ in ShardStream(paths, part="fit", **kw)]
+    val = [sid for *_, sid, _ in ShardStream(paths, part="val", **kw)]
+    assert fit and val and not set(fit) & set(val) and set(fit) | set(val) == train
+    # the DataLoader's workers split the shards between them and lose nothing
+    two = torch.utils.data.DataLoader(ShardStream(paths, size=24), batch_size=None, num_workers=2)
+    assert sorted(int(label) for _, label in two) == sorted(int(v) for v in df["stable"])
+    assert pickle.loads(pickle.dumps(ShardStream(paths))).paths == paths
+
+
+def test_shard_stream_shuffles_by_seed_and_epoch_and_keeps_each_scene_once(local, tmp_path):
+    from teeter.training import ShardStream
+
+    write_shards(local, tmp_path / "s", per_shard=2)
+    stream = ShardStream(shard_paths(tmp_path / "s"), size=16, ids=True, shuffle=True, buffer=3, seed=4)
+
+    def order(epoch: int) -> list[str]:
+        stream.set_epoch(epoch)
+        return [sid for *_, sid, _ in stream]
+
+    first, again, second = order(0), order(0), order(1)
+    assert first == again and sorted(first) == sorted(second) == sorted(load_index(local)["scene_id"])
+    assert first != second and first != sorted(first)
+
+
+def test_train_and_evaluate_from_shards(local, tmp_path):
+    write_shards(local, tmp_path / "s", per_shard=4, masks=False)
+    run = tmp_path / "run"
+    args = ["train", "--data", str(tmp_path / "s"), "--out", str(run), "--model", "towernet-s"]
+    assert (
+        main([*args, "--epochs", "2", "--size", "24", "--batch-size", "4", "--quiet", "--device", "cpu"]) == 0
+    )
+    df = load_index(local)
+    rec = json.loads((run / "config.json").read_text())
+    assert rec["data_kind"] == "shards"
+    assert rec["counts"]["train_half"] == (df["split"] == "train").sum()
+    assert rec["counts"]["fit"] + rec["counts"]["validation"] == rec["counts"]["train_half"]
+    preds = __import__("pandas").read_csv(run / "predictions.csv")
+    assert sorted(preds["scene_id"]) == sorted(df.loc[df["split"] == "test", "scene_id"])
+    truth = df.set_index("scene_id")["stable"]
+    assert all(truth[s] == st for s, st in zip(preds["scene_id"], preds["stable"], strict=True))
+    assert len(__import__("pandas").read_csv(run / "metrics.csv")) == 2 and (run / "best.pt").exists()
+
+
+def test_train_from_shards_bad_input_is_one_line_and_exit_2(local, tmp_path, capsys):
+    write_shards(local, tmp_path / "s", per_shard=4, masks=False)
+    base = ["train", "--data", str(tmp_path / "s"), "--out", str(tmp_path / "r"), "--quiet", "--size", "16"]
+    for extra, says in (
+        (["--train-groups", "14B-3D-Uni"], "not in these shards"),
+        (["--max-train-per-group", "2"], "needs a dataset folder"),
+        (["--loader-workers", "-1"], "--loader-workers"),
+    ):
+        assert main(base + extra) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and says in err, err
+    assert not (tmp_path / "r" / "last.pt").exists()
+
+
+def test_torchrun_two_processes_train_from_their_own_shards(local, tmp_path):
+    """Two gloo ranks, each streaming its own shards: one writer, the validation scenes of a
+    single-process run, and a checkpoint."""
+    write_shards(local, tmp_path / "s", per_shard=3, masks=False)
+    run = tmp_path / "ddp"
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2"]
+    cmd += [
+        "-m",
+        "teeter",
+        "train",
+        "--data",
+        str(tmp_path / "s"),
+        "--out",
+        str(run),
+        "--model",
+        "towernet-s",
+    ]
+    cmd += ["--epochs", "2", "--size", "16", "--batch-size", "2", "--quiet", "--device", "cpu"]
+    done = subprocess.run(
+        cmd, capture_output=True, text=True, timeout=240, env={**os.environ, "OMP_NUM_THREADS": "1"}
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    rec = json.loads((run / "config.json").read_text())
+    assert rec["world_size"] == 2 and rec["data_kind"] == "shards"
+    from teeter.training import in_validation
+
+    train = load_index(local).query("split == 'train'")["scene_id"]
+    assert rec["counts"]["validation"] == sum(in_validation(s, 0, 0.1) for s in train)
+    assert sorted(p.name for p in run.glob("*.pt")) == ["best.pt", "last.pt"]
+    assert (run / "predictions.csv").exists() and len(read_manifest(tmp_path / "s")["shards"]) == 4
 
 
 def test_shards_cli_and_bad_input(local, tmp_path, capsys):

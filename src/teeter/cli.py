@@ -260,6 +260,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         seed=args.seed,
         device=args.device,
         threads=args.threads,
+        loader_workers=args.loader_workers,
     )
     ev = train_and_evaluate(config, resume=args.resume, progress=not args.quiet)
     if ev:
@@ -486,7 +487,9 @@ def build_parser() -> argparse.ArgumentParser:
     model_help = "towernet (default: compact CPU CNN), towernet-s/-l, lenet, alexnet, vgg16, resnet18"
     pre_help = "start from ImageNet weights: 'imagenet' (torch cache) or a state_dict FILE (default: scratch)"
     t = sub.add_parser("train", help="train a stability classifier on a dataset's training half")
-    t.add_argument("--data", required=True, help="dataset folder")
+    t.add_argument(
+        "--data", required=True, help="dataset folder, or tar shards (a folder or URL with shards.json)"
+    )
     t.add_argument("--out", required=True, help="run folder (config, metrics, checkpoints, predictions)")
     t.add_argument("--train-groups", default=None, help="'all' or comma-separated groups (default: all)")
     t.add_argument("--test-groups", default=None, help="groups to evaluate on (default: the training groups)")
@@ -502,6 +505,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--device", default="auto", help="auto (cuda, mps, cpu), cpu, cuda, mps")
     t.add_argument("--threads", type=_positive("--threads"), default=None, help="CPU threads (default 1)")
+    t.add_argument(
+        "--loader-workers", type=int, default=0, help="processes decoding shard images (default 0: none)"
+    )
     t.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.set_defaults(func=cmd_train)

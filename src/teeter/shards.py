@@ -5,7 +5,8 @@ Each shard ``shard-000000.tar`` holds, per scene and in index order, the members
 geometry and physics record) and, when the dataset has masks, ``<scene_id>.mask.png``. Members
 of one scene are adjacent and share the key before the first dot, as WebDataset expects, so the
 shards read with ``webdataset.WebDataset`` as well as with :func:`iter_shards` (plain tarfile).
-``shards.json`` beside them lists the shards and their scene counts.
+``shards.json`` beside them lists the shards, their scene counts and their counts per
+``group/split``. ``teeter train --data SHARDS`` trains from them (``teeter.training.ShardStream``).
 
 Same dataset, same shard bytes: members carry mtime 0, uid/gid 0 and no owner names.
 The output may be a local path or an fsspec URL (``memory://``, ``s3://``... where the fsspec
@@ -18,8 +19,8 @@ import io
 import json
 import math
 import tarfile
+from collections import Counter
 from collections.abc import Iterable, Iterator
-from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -95,7 +96,7 @@ def write_shards(
         raise DatasetError(f"cannot write to {out}: {e.strerror or e}") from None
     rows = df.to_dict("records")
     n_shards = max(1, math.ceil(len(rows) / per_shard))
-    paths, counts = [], []
+    paths, counts, by_part = [], [], []
     bar = tqdm(total=len(rows), desc="shards", unit="scene", disable=not progress)
     for s in range(n_shards):
         chunk = rows[s * per_shard : (s + 1) * per_shard]
@@ -115,6 +116,7 @@ def write_shards(
         fs.mv(tmp, f"{root}/{name}")
         paths.append(f"{base}/{name}")
         counts.append(len(chunk))
+        by_part.append(dict(sorted(Counter(f"{r['group']}/{r['split']}" for r in chunk).items())))
     bar.close()
     manifest = {
         "made_by": f"teeter {__version__}",
@@ -123,26 +125,39 @@ def write_shards(
         "scenes": len(rows),
         "per_shard": per_shard,
         "masks": bool(masks and df.get("mask") is not None and df["mask"].notna().any()),
-        "shards": [{"name": Path(p).name, "scenes": c} for p, c in zip(paths, counts, strict=True)],
+        "shards": [
+            {"name": Path(p).name, "scenes": c, "counts": k}
+            for p, c, k in zip(paths, counts, by_part, strict=True)
+        ],
     }
     with fs.open(f"{root}/{MANIFEST}", "wb") as f:
         f.write((json.dumps(manifest, indent=2) + "\n").encode())
     return paths
 
 
-def shard_paths(source: str | Path) -> list[str]:
-    """The shards of a shard folder (from its manifest, in order), or ``source`` itself if it is
-    one tar file."""
+def is_shard_source(source: str | Path) -> bool:
+    """Whether ``source`` is one tar shard or a shard folder (it has a ``shards.json``)."""
     fs, root = _fs(source)
-    base = str(source).rstrip("/")
-    if root.endswith(".tar"):
-        return [base]
+    return root.endswith(".tar") or fs.exists(f"{root}/{MANIFEST}")
+
+
+def read_manifest(source: str | Path) -> dict[str, Any]:
+    """The ``shards.json`` of a shard folder."""
+    fs, root = _fs(source)
     manifest = f"{root}/{MANIFEST}"
     if not fs.exists(manifest):
         raise DatasetError(f"{source} has no {MANIFEST}; make shards with: teeter shards DIR --out {source}")
     with fs.open(manifest, "rb") as f:
-        names = [s["name"] for s in json.loads(f.read())["shards"]]
-    return [f"{base}/{n}" for n in names]
+        return json.loads(f.read())
+
+
+def shard_paths(source: str | Path) -> list[str]:
+    """The shards of a shard folder (from its manifest, in order), or ``source`` itself if it is
+    one tar file."""
+    base = str(source).rstrip("/")
+    if base.endswith(".tar"):
+        return [base]
+    return [f"{base}/{s['name']}" for s in read_manifest(source)["shards"]]
 
 
 def _decode(data: bytes) -> np.ndarray:
@@ -195,38 +210,3 @@ def iter_shards(
         raise ValueError(f"rank must be in 0..{world - 1} (got {rank})")
     for path in paths[rank::world]:
         yield from iter_shard(path, decode=decode)
-
-
-def torch_dataset(source: str | Path, *, rank: int = 0, world: int = 1, transform: Any = None) -> Any:
-    """A torch ``IterableDataset`` over the shards yielding (image tensor C x H x W in [0, 1],
-    label 1 for stable); DataLoader workers split this process's shards among themselves."""
-    return _shard_dataset_class()(shard_paths(source)[rank::world], transform)
-
-
-@lru_cache(maxsize=1)
-def _shard_dataset_class() -> type:
-    """``ShardDataset``, built on first use so that importing this module needs no torch."""
-    import torch
-    from torch.utils.data import IterableDataset, get_worker_info
-
-    class ShardDataset(IterableDataset):  # type: ignore[misc]
-        def __init__(self, paths: list[str], transform: Any = None) -> None:
-            self.paths, self.transform = paths, transform
-
-        def __iter__(self) -> Iterator[tuple[Any, int]]:
-            info = get_worker_info()
-            mine = self.paths if info is None else self.paths[info.id :: info.num_workers]
-            for image, record in iter_shards(mine):
-                x = torch.from_numpy(np.array(image)).permute(2, 0, 1).float() / 255
-                if self.transform is not None:
-                    x = self.transform(x)
-                yield x, int(bool(record["stable"]))
-
-    ShardDataset.__module__, ShardDataset.__qualname__ = __name__, "ShardDataset"
-    return ShardDataset
-
-
-def __getattr__(name: str) -> Any:
-    if name == "ShardDataset":  # so that pickle (spawned DataLoader workers) finds the class
-        return _shard_dataset_class()
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -19,10 +19,13 @@ from __future__ import annotations
 
 import csv
 import hashlib
+import io
 import json
 import math
 import os
 import time
+from collections.abc import Iterator
+from contextlib import nullcontext
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -31,10 +34,12 @@ import numpy as np
 import pandas as pd
 import torch
 from torch import nn
+from torch.utils.data import DataLoader, IterableDataset, get_worker_info
 
 from . import versions
 from .dataset import DatasetError, load_index
 from .models import DEFAULT_MODEL, SPECS, ModelError, StabilityNet, build_model, default_size
+from .shards import is_shard_source, iter_shards, read_manifest, shard_paths
 
 Z95 = 1.959963984540054
 
@@ -57,6 +62,7 @@ class TrainConfig:
     """Everything that decides a training run."""
 
     data: str
+    """A dataset folder (index.parquet and PNGs) or tar shards (a folder with shards.json, or a URL)."""
     out: str
     train_groups: tuple[str, ...] | None = None
     """Groups whose training halves are used (None: every group in the dataset)."""
@@ -77,6 +83,10 @@ class TrainConfig:
     amp: bool | None = None
     threads: int | None = None
     """CPU threads for torch (None: 1; see docs/learning.md for why one thread is the default)."""
+    loader_workers: int = 0
+    """DataLoader worker processes that decode shard images (shards only; 0: in the training process)."""
+    shuffle_buffer: int = 2000
+    """Scenes held to shuffle a shard stream (shards only)."""
 
     def resolved(self) -> TrainConfig:
         """The config with every default filled in (what is recorded)."""
@@ -198,12 +208,12 @@ def carve_validation(rows: pd.DataFrame, fraction: float, seed: int) -> tuple[pd
     return rows[~is_val].reset_index(drop=True), rows[is_val].reset_index(drop=True)
 
 
-def _decode(path: Path, size: int) -> np.ndarray:
+def _decode(path: Path | io.BytesIO, size: int | None) -> np.ndarray:
     from PIL import Image
 
     with Image.open(path) as im:
         im = im.convert("RGB")
-        if im.size != (size, size):
+        if size and im.size != (size, size):
             im = im.resize((size, size), Image.BILINEAR)
         return np.asarray(im, dtype=np.uint8).transpose(2, 0, 1)
 
@@ -289,6 +299,117 @@ def mirror(images: torch.Tensor, flip: torch.Tensor) -> torch.Tensor:
     and since nothing is cropped no part of the tower ever leaves the picture.
     """
     return torch.where(flip.view(-1, 1, 1, 1), images.flip(-1).roll(1, dims=-1), images)
+
+
+# --- data from tar shards -------------------------------------------------------------------
+
+
+def in_validation(scene_id: str, seed: int, fraction: float) -> bool:
+    """Whether a training-half scene is held out for validation when training from shards.
+
+    A hash of (seed, scene id), so every process decides alone, without a pass over the data,
+    and the same seed holds out the same scenes; about ``fraction`` of each group, not exactly.
+    """
+    h = hashlib.sha256(f"{seed}/{scene_id}".encode()).digest()
+    return int.from_bytes(h[:8], "big") < fraction * 2**64
+
+
+class ShardStream(IterableDataset):
+    """Scenes of some tar shards, streamed: (uint8 image 3 x size x size, 1 if stable else 0),
+    with ``ids=True`` also the scene id and group.
+
+    ``split``, ``groups`` and ``part`` ("fit" or "val", by :func:`in_validation`) filter the
+    scenes. With ``shuffle`` each epoch (:meth:`set_epoch`) reads the shards in an order drawn
+    from (seed, epoch) through a shuffle buffer of ``buffer`` scenes; DataLoader workers split
+    the shards among themselves. Images are prepared exactly as for a dataset folder.
+    """
+
+    def __init__(
+        self,
+        paths: list[str],
+        *,
+        size: int | None = None,
+        split: str | None = None,
+        groups: tuple[str, ...] | None = None,
+        part: str | None = None,
+        val_fraction: float = 0.0,
+        seed: int = 0,
+        shuffle: bool = False,
+        buffer: int = 2000,
+        ids: bool = False,
+    ) -> None:
+        self.paths, self.size, self.split, self.groups = list(paths), size, split, groups
+        self.part, self.val_fraction, self.seed = part, val_fraction, seed
+        self.shuffle, self.buffer, self.ids, self.epoch = shuffle, buffer, ids, 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def _keep(self, record: dict[str, Any]) -> bool:
+        if self.split and record["split"] != self.split:
+            return False
+        if self.groups and record["group"] not in self.groups:
+            return False
+        if self.part:
+            return in_validation(record["scene_id"], self.seed, self.val_fraction) == (self.part == "val")
+        return True
+
+    def _item(self, png: bytes, record: dict[str, Any]) -> tuple[Any, ...]:
+        x = torch.from_numpy(_decode(io.BytesIO(png), self.size).copy())
+        stable = int(bool(record["stable"]))
+        return (x, stable, record["scene_id"], record["group"]) if self.ids else (x, stable)
+
+    def records(self, paths: list[str] | None = None) -> Iterator[tuple[bytes, dict[str, Any]]]:
+        """(PNG bytes, record) of the scenes this stream keeps, in stored order, undecoded."""
+        for png, record in iter_shards(self.paths if paths is None else paths, decode=False):
+            if self._keep(record):
+                yield png, record
+
+    def __iter__(self) -> Iterator[tuple[Any, ...]]:
+        rng = np.random.default_rng([self.seed, self.epoch, 6131])
+        paths = [self.paths[i] for i in rng.permutation(len(self.paths))] if self.shuffle else self.paths
+        info = get_worker_info()
+        if info is not None:
+            paths = paths[info.id :: info.num_workers]
+        items = (self._item(png, r) for png, r in self.records(paths))
+        if not self.shuffle:
+            yield from items
+            return
+        held: list[tuple[Any, ...]] = []
+        for item in items:
+            if len(held) < self.buffer:
+                held.append(item)
+                continue
+            k = int(rng.integers(len(held)))
+            yield held[k]
+            held[k] = item
+        for k in rng.permutation(len(held)):
+            yield held[k]
+
+
+def shard_groups(source: str | Path) -> dict[str, dict[str, int]]:
+    """{group: {split: scenes}} of a shard folder, from its manifest."""
+    out: dict[str, dict[str, int]] = {}
+    for shard in read_manifest(source)["shards"] if not str(source).endswith(".tar") else []:
+        for key, n in shard.get("counts", {}).items():
+            group, split = key.split("/")
+            out.setdefault(group, {}).setdefault(split, 0)
+            out[group][split] += n
+    return out
+
+
+def _check_shard_groups(source: str, groups: tuple[str, ...] | None) -> None:
+    have = shard_groups(source)
+    missing = [g for g in groups or () if have and g not in have]
+    if missing:
+        raise TrainError(f"group(s) {', '.join(missing)} not in these shards; they have {', '.join(have)}")
+
+
+def _stack(items: list[tuple[Any, ...]], size: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """(uint8 images, fall labels) of streamed items."""
+    if not items:
+        return torch.zeros((0, 3, size, size), dtype=torch.uint8), torch.zeros(0)
+    return torch.stack([it[0] for it in items]), torch.tensor([1.0 - it[1] for it in items])
 
 
 # --- metrics --------------------------------------------------------------------------------
@@ -437,6 +558,131 @@ def _autocast(device: torch.device) -> Any:
     return torch.autocast("cpu", enabled=False)
 
 
+CALIBRATION = 2048
+"""Training images per process that set the batch-norm statistics when training from shards."""
+
+
+@dataclass
+class _Feed:
+    """What the loop needs from a data source: batches per epoch, and what is held in memory."""
+
+    batches: Any
+    """epoch -> iterator of (uint8 images, fall labels) on the device."""
+    steps: int
+    calibration: torch.Tensor
+    x_val: torch.Tensor
+    y_val: torch.Tensor
+    counts: dict[str, int]
+    splits: dict[str, Any]
+    shared: bool
+    """Each process validates its own part and the sums are added (shards); else rank 0 alone."""
+
+
+def _folder_feed(cfg: TrainConfig, dist: Dist, device: torch.device, progress: bool) -> _Feed:
+    from torch.utils.data import DistributedSampler
+
+    index = load_index(cfg.data)
+    train_rows = cap_per_group(select_rows(index, cfg.train_groups, "train"), cfg.max_train_per_group)
+    if train_rows.empty:
+        raise TrainError(f"no training scenes in {cfg.data} for groups {cfg.train_groups}")
+    assert (train_rows["split"] == "train").all()
+    fit_rows, val_rows = carve_validation(train_rows, cfg.val_fraction, cfg.seed)
+    x_fit = load_images(cfg.data, fit_rows, cfg.size, progress=progress and dist.main).to(device)
+    y_fit = labels_fall(fit_rows).to(device)
+    sampler = DistributedSampler(range(len(fit_rows)), num_replicas=dist.world, rank=dist.rank, seed=cfg.seed)
+    steps = max(1, math.ceil(len(sampler) / cfg.batch_size))
+
+    def batches(epoch: int) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
+        sampler.set_epoch(epoch)
+        order = torch.as_tensor(list(iter(sampler)))
+        for s in range(steps):
+            idx = order[s * cfg.batch_size : (s + 1) * cfg.batch_size].to(device)
+            if len(idx):
+                yield x_fit[idx], y_fit[idx]
+
+    return _Feed(
+        batches,
+        steps,
+        x_fit,
+        load_images(cfg.data, val_rows, cfg.size).to(device),
+        labels_fall(val_rows),
+        {"fit": len(fit_rows), "validation": len(val_rows), "train_half": len(train_rows)},
+        {"fit": list(fit_rows["scene_id"]), "validation": list(val_rows["scene_id"])},
+        shared=False,
+    )
+
+
+def _shard_feed(cfg: TrainConfig, dist: Dist, device: torch.device) -> _Feed:
+    from itertools import islice
+
+    if cfg.max_train_per_group:
+        raise TrainError("--max-train-per-group needs a dataset folder; shards are used whole")
+    if not 0 <= cfg.val_fraction < 1:
+        raise TrainError(f"--val-fraction must be in [0, 1), got {cfg.val_fraction}")
+    paths = shard_paths(cfg.data)
+    if len(paths) < dist.world:
+        raise TrainError(
+            f"{cfg.data} has {len(paths)} shard(s) for {dist.world} processes; write at least one shard "
+            "per process (teeter shards --per-shard N)"
+        )
+    _check_shard_groups(cfg.data, cfg.train_groups)
+    mine = paths[dist.rank :: dist.world]
+    kw: dict[str, Any] = dict(size=cfg.size, split="train", groups=cfg.train_groups)
+    kw.update(val_fraction=cfg.val_fraction, seed=cfg.seed)
+    x_val, y_val = _stack(list(ShardStream(mine, part="val", **kw)), cfg.size)
+    calibration, _ = _stack(list(islice(ShardStream(mine, part="fit", **kw), CALIBRATION)), cfg.size)
+    n_train = sum(1 for _ in ShardStream(mine, **kw).records())
+    totals = torch.tensor([n_train, len(x_val)], dtype=torch.float64)
+    if dist.world > 1:
+        import torch.distributed as tdist
+
+        totals = totals.to(device)
+        tdist.all_reduce(totals)
+    n_all, n_val = (int(v) for v in totals.tolist())
+    if n_all == 0:
+        raise TrainError(f"no training scenes in {cfg.data} for groups {cfg.train_groups}")
+    stream = ShardStream(mine, part="fit", shuffle=True, buffer=cfg.shuffle_buffer, **kw)
+    loader = DataLoader(stream, batch_size=cfg.batch_size, num_workers=cfg.loader_workers)
+
+    def batches(epoch: int) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
+        stream.set_epoch(epoch)
+        for x, stable in loader:
+            yield x.to(device), (1.0 - stable.float()).to(device)
+
+    rule = "validation: the first 8 bytes of sha256(f'{seed}/{scene_id}'), big-endian, < fraction * 2**64"
+    return _Feed(
+        batches,
+        max(1, math.ceil((n_train - len(x_val)) / cfg.batch_size)),
+        calibration.to(device),
+        x_val.to(device),
+        y_val,
+        {"fit": n_all - n_val, "validation": n_val, "train_half": n_all},
+        {"rule": rule, "seed": cfg.seed, "fraction": cfg.val_fraction, "shards": len(paths)},
+        shared=True,
+    )
+
+
+def _val_sums(model: nn.Module, x: torch.Tensor, y: torch.Tensor, device: torch.device) -> torch.Tensor:
+    """[summed log loss, correct, n] of the model on validation images."""
+    p = predict_tensor(model, x, device)
+    yv = y.numpy()
+    pc = np.clip(p, 1e-7, 1 - 1e-7)
+    loss = float(-np.sum(yv * np.log(pc) + (1 - yv) * np.log(1 - pc)))
+    correct = float(np.sum((p >= 0.5) == (yv == 1)))
+    return torch.tensor([loss, correct, float(len(yv))], dtype=torch.float64, device=device)
+
+
+def _average_batchnorm(model: nn.Module, world: int) -> None:
+    """Average the batch-norm statistics of all processes, so that every rank holds one model."""
+    import torch.distributed as tdist
+
+    for m in model.modules():
+        if isinstance(m, nn.modules.batchnorm._BatchNorm) and m.running_mean is not None:
+            for buf in (m.running_mean, m.running_var):
+                tdist.all_reduce(buf)
+                buf /= world
+
+
 def train(
     config: TrainConfig,
     *,
@@ -446,31 +692,26 @@ def train(
 ) -> TrainResult:
     """Train on the training half of ``config.train_groups``; write the run folder; return its summary.
 
-    ``stop_after`` ends the call after that many epochs of this call, as a kill would (for tests and
-    time-boxed runs); ``resume=True`` continues from RUN/last.pt.
+    ``config.data`` is a dataset folder (images decoded once into memory) or tar shards (streamed
+    each epoch, each process reading its own shards). ``stop_after`` ends the call after that
+    many epochs of this call, as a kill would (for tests and time-boxed runs); ``resume=True``
+    continues from RUN/last.pt.
     """
     from tqdm.auto import tqdm
 
     cfg = config.resolved()
-    if cfg.model not in SPECS:
-        raise ModelError(f"unknown model {cfg.model!r}; choose one of: {', '.join(SPECS)}")
     if cfg.epochs < 1 or cfg.batch_size < 1:
         raise TrainError("--epochs and --batch-size must be at least 1")
     if not 16 <= cfg.size <= 1024:
         raise TrainError(f"--size must be 16 to 1024 px, got {cfg.size}")
+    if cfg.loader_workers < 0:
+        raise TrainError(f"--loader-workers must be 0 or more, got {cfg.loader_workers}")
     device = pick_device(cfg.device)
     set_cpu_threads(cfg.threads)
     dist = init_distributed(device)
     use_amp = device.type == "cuda" if cfg.amp is None else bool(cfg.amp and device.type == "cuda")
     run = Path(cfg.out)
     record = json.loads(json.dumps(asdict(cfg)))
-
-    index = load_index(cfg.data)
-    train_rows = cap_per_group(select_rows(index, cfg.train_groups, "train"), cfg.max_train_per_group)
-    if train_rows.empty:
-        raise TrainError(f"no training scenes in {cfg.data} for groups {cfg.train_groups}")
-    assert (train_rows["split"] == "train").all()
-    fit_rows, val_rows = carve_validation(train_rows, cfg.val_fraction, cfg.seed)
 
     torch.manual_seed(cfg.seed)
     model, info = build_model(cfg.model, cfg.pretrained)
@@ -496,44 +737,36 @@ def train(
     elif not resume and last.exists():
         raise TrainError(f"{run} already holds a run; pass --resume to continue it or choose another --out")
 
+    shards = is_shard_source(cfg.data)
+    feed = _shard_feed(cfg, dist, device) if shards else _folder_feed(cfg, dist, device, progress)
     if dist.main:
         run.mkdir(parents=True, exist_ok=True)
         meta = {
             "config": record,
+            "data_kind": "shards" if shards else "folder",
             "model_info": info,
             "pretrained": bool(cfg.pretrained),
             "device": str(device),
             "amp": use_amp,
             "world_size": dist.world,
             "seeds": {"torch": cfg.seed, "split": [cfg.seed, 4241], "epoch": "seed * 1000 + epoch"},
-            "counts": {"fit": len(fit_rows), "validation": len(val_rows), "train_half": len(train_rows)},
+            "counts": feed.counts,
             "versions": versions("torch", "torchvision", "numpy"),
             "threads": torch.get_num_threads(),
         }
         (run / "config.json").write_text(json.dumps(meta, indent=2) + "\n")
-        splits = {"fit": list(fit_rows["scene_id"]), "validation": list(val_rows["scene_id"])}
-        (run / "splits.json").write_text(json.dumps(splits) + "\n")
-
-    x_fit = load_images(cfg.data, fit_rows, cfg.size, progress=progress and dist.main).to(device)
-    y_fit = labels_fall(fit_rows).to(device)
-    x_val = load_images(cfg.data, val_rows, cfg.size).to(device)
-    y_val = labels_fall(val_rows)
+        (run / "splits.json").write_text(json.dumps(feed.splits) + "\n")
 
     net: nn.Module = model
     if dist.world > 1:
         from torch.nn.parallel import DistributedDataParallel
 
         net = DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
-    from torch.utils.data import DistributedSampler
-
-    sampler = DistributedSampler(range(len(fit_rows)), num_replicas=dist.world, rank=dist.rank, seed=cfg.seed)
-    per_rank = len(sampler)
-    steps = max(1, math.ceil(per_rank / cfg.batch_size))
-    total = cfg.epochs * steps
+    total = cfg.epochs * feed.steps
     loss_fn = nn.BCEWithLogitsLoss()
     bar = tqdm(
         total=total,
-        initial=start_epoch * steps,
+        initial=start_epoch * feed.steps,
         desc=f"train {cfg.model}",
         unit="step",
         disable=not (progress and dist.main),
@@ -545,50 +778,53 @@ def train(
         t0 = time.time()
         torch.manual_seed(cfg.seed * 1000 + epoch)
         gen = torch.Generator().manual_seed(cfg.seed * 1000 + epoch)
-        sampler.set_epoch(epoch)
-        order = torch.as_tensor(list(iter(sampler)))
         net.train()
         sum_loss = sum_correct = seen = 0.0
-        for s in range(steps):
-            idx = order[s * cfg.batch_size : (s + 1) * cfg.batch_size]
-            if len(idx) == 0:
-                continue
-            x, y = x_fit[idx.to(device)], y_fit[idx.to(device)]
-            if cfg.mirror:
-                x = mirror(x, (torch.rand(len(idx), generator=gen) < 0.5).to(device))
-            for g in opt.param_groups:
-                g["lr"] = _lr_at(epoch * steps + s, total, cfg.lr)
-            with _autocast(device):
-                logits = net(x)
-                loss = loss_fn(logits.float(), y)
-            opt.zero_grad(set_to_none=True)
-            scaler.scale(loss).backward()
-            scaler.step(opt)
-            scaler.update()
-            sum_loss += float(loss.detach()) * len(idx)
-            sum_correct += float(((logits.detach() >= 0).float() == y).sum())
-            seen += len(idx)
-            bar.update(1)
-            bar.set_postfix(
-                epoch=f"{epoch + 1}/{cfg.epochs}",
-                loss=f"{sum_loss / seen:.3f}",
-                acc=f"{sum_correct / seen:.3f}",
-            )
+        # shards give processes uneven numbers of batches; join() lets the early ones wait
+        uneven = net.join() if feed.shared and dist.world > 1 else nullcontext()
+        with uneven:
+            for s, (x, y) in enumerate(feed.batches(epoch)):
+                if cfg.mirror:
+                    x = mirror(x, (torch.rand(len(x), generator=gen) < 0.5).to(device))
+                for g in opt.param_groups:
+                    g["lr"] = _lr_at(epoch * feed.steps + s, total, cfg.lr)
+                with _autocast(device):
+                    logits = net(x)
+                    loss = loss_fn(logits.float(), y)
+                opt.zero_grad(set_to_none=True)
+                scaler.scale(loss).backward()
+                scaler.step(opt)
+                scaler.update()
+                sum_loss += float(loss.detach()) * len(x)
+                sum_correct += float(((logits.detach() >= 0).float() == y).sum())
+                seen += len(x)
+                bar.update(1)
+                bar.set_postfix(
+                    epoch=f"{epoch + 1}/{cfg.epochs}",
+                    loss=f"{sum_loss / seen:.3f}",
+                    acc=f"{sum_correct / seen:.3f}",
+                )
         row = {
             "epoch": epoch,
             "train_loss": sum_loss / max(seen, 1),
             "train_accuracy": sum_correct / max(seen, 1),
         }
-        if dist.main:
-            recalibrate_batchnorm(model, x_fit, device)
-            if len(val_rows):
-                p = predict_tensor(model, x_val, device)
-                yv = y_val.numpy()
-                pc = np.clip(p, 1e-7, 1 - 1e-7)
-                row["val_loss"] = float(-np.mean(yv * np.log(pc) + (1 - yv) * np.log(1 - pc)))
-                row["val_accuracy"] = float(np.mean((p >= 0.5) == (yv == 1)))
+        if feed.shared or dist.main:
+            recalibrate_batchnorm(model, feed.calibration, device)
+            together = feed.shared and dist.world > 1
+            if together:
+                _average_batchnorm(model, dist.world)
+            sums = _val_sums(model, feed.x_val, feed.y_val, device)
+            if together:
+                import torch.distributed as tdist
+
+                tdist.all_reduce(sums)
+            loss_sum, correct, n_val = sums.tolist()
+            if n_val:
+                row["val_loss"], row["val_accuracy"] = loss_sum / n_val, correct / n_val
             else:
                 row["val_loss"], row["val_accuracy"] = row["train_loss"], row["train_accuracy"]
+        if dist.main:
             row["seconds"] = round(time.time() - t0, 3)
             history.append(row)
             bar.set_postfix(
@@ -628,6 +864,9 @@ def train(
         import torch.distributed as tdist
 
         tdist.barrier()
+        # a process that exits with its gloo group alive can abort in interpreter shutdown
+        # (pytorch/pytorch#179291); rank 0 still evaluates, the others are done
+        tdist.destroy_process_group()
     return TrainResult(run, best["epoch"], best["val_accuracy"], history, time.time() - t_start)
 
 
@@ -663,18 +902,22 @@ def evaluate(
     dev = pick_device(device)
     set_cpu_threads(threads)
     model, meta = load_model(run, dev)
-    rows = select_rows(load_index(data), groups, split)
-    if rows.empty:
+    if is_shard_source(data):
+        preds = _predict_shards(model, str(data), groups, split, meta["size"], dev)
+    else:
+        rows = select_rows(load_index(data), groups, split)
+        p = predict_tensor(model, load_images(data, rows, meta["size"]), dev) if len(rows) else []
+        preds = pd.DataFrame(
+            {
+                "scene_id": rows["scene_id"],
+                "group": rows["group"],
+                "stable": rows["stable"].astype(bool),
+                "p_fall": p,
+            }
+        )
+    if preds.empty:
         raise TrainError(f"no {split} scenes in {data} for groups {groups}")
-    p = predict_tensor(model, load_images(data, rows, meta["size"]), dev)
-    preds = pd.DataFrame(
-        {
-            "scene_id": rows["scene_id"],
-            "group": rows["group"],
-            "stable": rows["stable"].astype(bool),
-            "p_fall": p,
-        }
-    )
+    p = preds["p_fall"].to_numpy()
     out = {
         "model": meta["model_info"]["model"],
         "pretrained": bool(meta["model_info"]["pretrained"]),
@@ -691,6 +934,21 @@ def evaluate(
         preds.to_csv(run / "predictions.csv", index=False, float_format="%.6f")
         (run / "eval.json").write_text(json.dumps(out, indent=2) + "\n")
     return out
+
+
+def _predict_shards(
+    model: nn.Module, source: str, groups: tuple[str, ...] | None, split: str, size: int, device: torch.device
+) -> pd.DataFrame:
+    """Predictions for one split of some groups of tar shards, streamed in batches."""
+    _check_shard_groups(source, groups)
+    stream = ShardStream(shard_paths(source), size=size, split=split, groups=groups, ids=True)
+    cols: dict[str, list[Any]] = {"scene_id": [], "group": [], "stable": [], "p_fall": []}
+    for x, stable, ids, group in DataLoader(stream, batch_size=256):
+        cols["scene_id"] += list(ids)
+        cols["group"] += list(group)
+        cols["stable"] += stable.bool().tolist()
+        cols["p_fall"] += predict_tensor(model, x, device).tolist()
+    return pd.DataFrame(cols)
 
 
 def train_and_evaluate(config: TrainConfig, *, resume: bool = False, progress: bool = True) -> dict[str, Any]:
@@ -722,6 +980,7 @@ def predict_images(model_path: str | Path, images: list[str], device: str = "cpu
 
 __all__ = [
     "DatasetError",
+    "ShardStream",
     "TrainConfig",
     "TrainError",
     "TrainResult",
