@@ -208,6 +208,53 @@ def test_killing_a_worker_mid_run_loses_and_duplicates_nothing(local, tmp_path):
     assert all(theirs[name] == ours[name] for name in ours)
 
 
+def test_generate_to_an_fsspec_url_writes_the_local_bytes_and_resumes(local, tmp_path, capsys):
+    import fsspec
+
+    url, staging = "memory://teeter-test/generated", tmp_path / "staging"
+    index = generate(url, SMALL, workers=1, progress=False, staging=staging)
+    assert index == f"{url}/index.parquet"
+    fs = fsspec.filesystem("memory")
+    theirs = {p.split("/generated/", 1)[1]: fs.cat_file(p) for p in fs.find(url)}
+    ours = files(local)
+    assert {k for k in theirs if k.endswith(".png")} == {k for k in ours if k.endswith(".png")}
+    assert all(theirs[name] == ours[name] for name in ours)
+    assert load_index(url).equals(load_index(local))
+    # a run killed after some candidates: the staging ledger is cut back and the index is gone
+    ledger = staging / "work" / f"{GROUPS[1]}.jsonl"
+    ledger.write_bytes(b"".join(ledger.read_bytes().splitlines(keepends=True)[:3]))
+    fs.rm_file(f"{url}/index.parquet")
+    assert (
+        main(
+            [
+                "generate",
+                "--out",
+                url,
+                "--staging",
+                str(staging),
+                "--groups",
+                ",".join(GROUPS),
+                "--per-group",
+                "6",
+                "--size",
+                "32",
+                "--seed",
+                "5",
+                "--mask",
+                "--workers",
+                "1",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
+    assert "12 scenes" in capsys.readouterr().out
+    assert fs.cat_file(f"{url}/index.parquet") == ours["index.parquet"]
+    assert main(["generate", "--out", "nosuchscheme://x/y", "--per-group", "2", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "cannot write to nosuchscheme://x/y" in err, err
+
+
 # --- shards ---------------------------------------------------------------------------------
 
 

@@ -43,7 +43,7 @@ def _positive(name: str) -> Callable[[str], int]:
 
 
 def cmd_generate(args: argparse.Namespace) -> int:
-    from .dataset import GenerateConfig, generate
+    from .dataset import GenerateConfig, generate, load_card
     from .scenes import TowerParams, parse_groups
 
     try:
@@ -73,11 +73,12 @@ def cmd_generate(args: argparse.Namespace) -> int:
             executor=executor,
             progress=not args.quiet,
             command=command,
+            staging=args.staging,
         )
     finally:
         if executor is not None:
             executor.close()
-    card = json.loads((Path(args.out) / "dataset.json").read_text())
+    card = load_card(args.out)
     c = card["counts"]
     print(f"{c['scenes']} scenes ({c['stable']} stable, {c['train']} train / {c['test']} test) -> {index}")
     return 0
@@ -403,7 +404,14 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     g = sub.add_parser("generate", help="make a dataset of labelled, rendered towers")
-    g.add_argument("--out", required=True, help="dataset folder (created; rerun to resume)")
+    g.add_argument(
+        "--out",
+        required=True,
+        help="dataset folder or fsspec URL, e.g. s3://bucket/towers (rerun to resume)",
+    )
+    g.add_argument(
+        "--staging", default=None, help="local folder for the ledgers when --out is a URL (default: a cache)"
+    )
     g.add_argument("--groups", default="all", help="'all' or comma-separated names like 4B-2D-Uni")
     g.add_argument(
         "--per-group", type=_positive("--per-group"), default=100, help="scenes per group (default 100)"

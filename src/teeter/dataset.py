@@ -9,6 +9,10 @@ Layout of a dataset folder DIR (docs/dataset.md):
     DIR/work/config.json        the parameters a resumed run must match
     DIR/work/<group>.jsonl      one line per candidate scene, in candidate order
 
+DIR may also be an fsspec URL (``s3://bucket/towers``, ``memory://...``): the ledgers are then
+kept in a local staging folder, each accepted picture is uploaded as it is made, and the index
+goes up last (docs/scale.md).
+
 Each candidate's randomness comes from (seed, group, index) alone and candidates are decided
 strictly in index order, so the dataset is the same, byte for byte, whatever the number of
 workers. A killed run, rerun with the same arguments, replays the ledger and goes on.
@@ -279,6 +283,50 @@ def _accepts(stable: bool, need_s: int, need_u: int, accepted: int, config: Gene
     return need_s > 0 if stable else need_u > 0
 
 
+def is_url(out: str | Path) -> bool:
+    """Whether ``out`` names an fsspec URL (``s3://...``) rather than a local folder."""
+    return "://" in str(out)
+
+
+def staging_folder(url: str) -> Path:
+    """The local folder that holds the ledgers of a dataset being written to ``url`` (the same
+    folder for the same URL, so a rerun resumes): $TEETER_STAGING or ~/.cache/teeter/staging."""
+    import hashlib
+
+    root = os.environ.get("TEETER_STAGING") or Path.home() / ".cache" / "teeter" / "staging"
+    return Path(root) / hashlib.sha256(url.rstrip("/").encode()).hexdigest()[:16]
+
+
+class _Remote:
+    """An fsspec URL that a dataset is written to: one whole object per file, so a reader never
+    sees half a picture, and the index last."""
+
+    def __init__(self, url: str) -> None:
+        import fsspec
+
+        self.url = url.rstrip("/")
+        try:
+            self.fs, root = fsspec.core.url_to_fs(self.url)
+            self.root = root.rstrip("/")
+            self.fs.makedirs(self.root, exist_ok=True)
+            self.fs.pipe_file(f"{self.root}/.teeter-probe", b"")
+            self.fs.rm_file(f"{self.root}/.teeter-probe")
+        except (ImportError, ValueError, OSError) as e:
+            reason = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            raise DatasetError(f"cannot write to {url}: {reason}") from None
+
+    def put(self, rel: str, data: bytes) -> None:
+        self.fs.pipe_file(f"{self.root}/{rel}", data)
+
+    def publish(self, local: Path) -> str:
+        """Upload the ledgers, the card and then the index of the finished dataset in ``local``."""
+        for path in sorted((local / "work").glob("*")):
+            self.put(f"work/{path.name}", path.read_bytes())
+        self.put("dataset.json", (local / "dataset.json").read_bytes())
+        self.put("index.parquet", (local / "index.parquet").read_bytes())
+        return f"{self.url}/index.parquet"
+
+
 def generate(
     out: str | Path,
     config: GenerateConfig = GenerateConfig(),
@@ -287,17 +335,27 @@ def generate(
     executor: Executor | Any | None = None,
     progress: bool = True,
     command: str | None = None,
-) -> Path:
+    staging: str | Path | None = None,
+) -> Path | str:
     """Make (or finish) the dataset in ``out`` and return the path of its index.
 
     ``executor`` is anything with ``submit(fn, arg)`` returning a future (a dask Client works);
-    by default a process pool of ``workers`` (all cores) runs the scenes.
+    by default a process pool of ``workers`` (all cores) runs the scenes. ``out`` may be an
+    fsspec URL; its ledgers then live in ``staging`` (default :func:`staging_folder`).
     """
     from tqdm.auto import tqdm
 
-    out = Path(out)
-    _check_args(config, out)
-    _claim(out, config)
+    remote = _Remote(str(out)) if is_url(out) else None
+    local = Path(staging) if staging else staging_folder(str(out)) if remote else Path(out)
+    _check_args(config, local)
+    _claim(local, config)
+    if remote is not None:
+        put = remote.put
+    else:
+
+        def put(rel: str, data: bytes) -> None:
+            _atomic_write(local / rel, data)
+
     if workers is None and hasattr(executor, "nthreads"):
         workers = sum(executor.nthreads().values())  # a dask Client: keep every thread busy
     workers = workers or os.cpu_count() or 1
@@ -308,7 +366,7 @@ def generate(
     window = max(4, 4 * workers)
     started = time.time()
     try:
-        ledgers = {g: _read_ledger(out / "work" / f"{g}.jsonl") for g in config.groups}
+        ledgers = {g: _read_ledger(local / "work" / f"{g}.jsonl") for g in config.groups}
         done = sum(_wanted(r, config)[2] for r in ledgers.values())
         bar = tqdm(
             total=len(config.groups) * config.per_group,
@@ -318,16 +376,24 @@ def generate(
             disable=not progress,
         )
         for group in config.groups:
-            _generate_group(out, group, config, ledgers[group], executor, window, bar)
+            _generate_group(local, put, group, config, ledgers[group], executor, window, bar)
         bar.close()
     finally:
         if own_pool is not None:
             own_pool.shutdown(cancel_futures=True)
-    return write_index(out, config, command=command, seconds=time.time() - started)
+    index = write_index(
+        local,
+        config,
+        command=command or _command_for(config, out),
+        seconds=time.time() - started,
+        name=Path(str(out).rstrip("/")).name,
+    )
+    return remote.publish(local) if remote is not None else index
 
 
 def _generate_group(
     out: Path,
+    put: Callable[[str, bytes], None],
     group: str,
     config: GenerateConfig,
     rows: list[dict[str, Any]],
@@ -362,10 +428,10 @@ def _generate_group(
             image = mask = None
             if ok:
                 image = f"images/{group}/{outcome.scene_id}.png"
-                _atomic_write(out / image, outcome.png)
+                put(image, outcome.png)
                 if outcome.mask_png is not None:
                     mask = f"masks/{group}/{outcome.scene_id}.png"
-                    _atomic_write(out / mask, outcome.mask_png)
+                    put(mask, outcome.mask_png)
                 accepted += 1
                 if outcome.sim.stable:
                     need_s -= 1
@@ -446,7 +512,12 @@ def _index_rows(group: str, rows: list[dict[str, Any]], config: GenerateConfig) 
 
 
 def write_index(
-    out: Path, config: GenerateConfig, *, command: str | None = None, seconds: float = 0.0
+    out: Path,
+    config: GenerateConfig,
+    *,
+    command: str | None = None,
+    seconds: float = 0.0,
+    name: str | None = None,
 ) -> Path:
     """Write index.parquet and dataset.json from the ledgers (atomically, last)."""
     import pyarrow as pa
@@ -478,7 +549,7 @@ def write_index(
     pq.write_table(pa.Table.from_pandas(df, preserve_index=False), buf)
     _atomic_write(out / "index.parquet", buf.getvalue().to_pybytes())
     card = {
-        "name": out.name,
+        "name": name or out.name,
         "made_by": f"teeter {__version__}",
         "command": command or _command_for(config, out),
         "parameters": json.loads(json.dumps(asdict(config))),
@@ -497,7 +568,7 @@ def write_index(
     return out / "index.parquet"
 
 
-def _command_for(config: GenerateConfig, out: Path) -> str:
+def _command_for(config: GenerateConfig, out: str | Path) -> str:
     parts = ["teeter", "generate", "--out", str(out)]
     all_groups = tuple(g.name for g in GROUPS)
     parts += ["--groups", "all" if config.groups == all_groups else ",".join(config.groups)]
@@ -514,16 +585,30 @@ def _command_for(config: GenerateConfig, out: Path) -> str:
 # --- reading a dataset ----------------------------------------------------------------------
 
 
+def _read_bytes(data: str | Path, name: str) -> bytes:
+    """A file of a dataset folder or URL; DatasetError if it is not there."""
+    if is_url(data):
+        import fsspec
+
+        fs, root = fsspec.core.url_to_fs(str(data))
+        path = f"{root.rstrip('/')}/{name}"
+        if fs.exists(path):
+            return fs.cat_file(path)
+    elif (Path(data) / name).exists():
+        return (Path(data) / name).read_bytes()
+    raise DatasetError(f"{data} has no {name}; make one with: teeter generate --out {data}")
+
+
 def load_index(data: str | Path) -> pd.DataFrame:
-    """The index of a dataset folder as a DataFrame; DatasetError if there is none."""
-    path = Path(data) / "index.parquet"
-    if not path.exists():
-        raise DatasetError(f"{data} has no index.parquet; make one with: teeter generate --out {data}")
-    return pd.read_parquet(path)
+    """The index of a dataset folder (or URL) as a DataFrame; DatasetError if there is none."""
+    import io
+
+    return pd.read_parquet(io.BytesIO(_read_bytes(data, "index.parquet")))
 
 
 def load_card(data: str | Path) -> dict[str, Any]:
-    return json.loads((Path(data) / "dataset.json").read_text())
+    """The dataset card (dataset.json) of a dataset folder or URL."""
+    return json.loads(_read_bytes(data, "dataset.json"))
 
 
 def _row(data: str | Path, scene_id: str) -> pd.Series:
