@@ -11,7 +11,8 @@ A run folder RUN holds (docs/learning.md):
     RUN/eval.json         accuracy, balanced accuracy, ROC-AUC, Wilson 95% CI, base rate, confusion, per group
 
 The test half is read only by :func:`evaluate`, after training, and never to choose a checkpoint.
-Images are decoded and resized once and cached per (size, group, split) under DATA/cache/.
+Images are decoded and resized once and cached per (size, group, split) under DATA/cache/; from
+tar shards (``teeter shards``) they are streamed every epoch instead (:class:`ShardStream`).
 Under ``torchrun`` the loop runs DistributedDataParallel (gloo on CPU, nccl on GPU); rank 0 alone writes.
 """
 
@@ -354,7 +355,8 @@ class ShardStream(IterableDataset):
             return in_validation(record["scene_id"], self.seed, self.val_fraction) == (self.part == "val")
         return True
 
-    def _item(self, png: bytes, record: dict[str, Any]) -> tuple[Any, ...]:
+    def item(self, png: bytes, record: dict[str, Any]) -> tuple[Any, ...]:
+        """One scene as this stream yields it."""
         x = torch.from_numpy(_decode(io.BytesIO(png), self.size).copy())
         stable = int(bool(record["stable"]))
         return (x, stable, record["scene_id"], record["group"]) if self.ids else (x, stable)
@@ -371,7 +373,7 @@ class ShardStream(IterableDataset):
         info = get_worker_info()
         if info is not None:
             paths = paths[info.id :: info.num_workers]
-        items = (self._item(png, r) for png, r in self.records(paths))
+        items = (self.item(png, r) for png, r in self.records(paths))
         if not self.shuffle:
             yield from items
             return
@@ -613,8 +615,6 @@ def _folder_feed(cfg: TrainConfig, dist: Dist, device: torch.device, progress: b
 
 
 def _shard_feed(cfg: TrainConfig, dist: Dist, device: torch.device) -> _Feed:
-    from itertools import islice
-
     if cfg.max_train_per_group:
         raise TrainError("--max-train-per-group needs a dataset folder; shards are used whole")
     if not 0 <= cfg.val_fraction < 1:
@@ -629,9 +629,19 @@ def _shard_feed(cfg: TrainConfig, dist: Dist, device: torch.device) -> _Feed:
     mine = paths[dist.rank :: dist.world]
     kw: dict[str, Any] = dict(size=cfg.size, split="train", groups=cfg.train_groups)
     kw.update(val_fraction=cfg.val_fraction, seed=cfg.seed)
-    x_val, y_val = _stack(list(ShardStream(mine, part="val", **kw)), cfg.size)
-    calibration, _ = _stack(list(islice(ShardStream(mine, part="fit", **kw), CALIBRATION)), cfg.size)
-    n_train = sum(1 for _ in ShardStream(mine, **kw).records())
+    # one pass over this process's shards: hold the validation scenes and the first training
+    # scenes (batch-norm statistics), count the rest
+    reader = ShardStream(mine, **kw)
+    held: dict[bool, list[tuple[Any, ...]]] = {True: [], False: []}
+    n_fit = 0
+    for png, record in reader.records():
+        val = in_validation(record["scene_id"], cfg.seed, cfg.val_fraction)
+        n_fit += not val
+        if val or len(held[False]) < CALIBRATION:
+            held[val].append(reader.item(png, record))
+    x_val, y_val = _stack(held[True], cfg.size)
+    calibration, _ = _stack(held[False], cfg.size)
+    n_train = n_fit + len(x_val)
     totals = torch.tensor([n_train, len(x_val)], dtype=torch.float64)
     if dist.world > 1:
         import torch.distributed as tdist
@@ -652,7 +662,7 @@ def _shard_feed(cfg: TrainConfig, dist: Dist, device: torch.device) -> _Feed:
     rule = "validation: the first 8 bytes of sha256(f'{seed}/{scene_id}'), big-endian, < fraction * 2**64"
     return _Feed(
         batches,
-        max(1, math.ceil((n_train - len(x_val)) / cfg.batch_size)),
+        max(1, math.ceil(n_fit / cfg.batch_size)),
         calibration.to(device),
         x_val.to(device),
         y_val,
