@@ -220,6 +220,12 @@ def test_generate_to_an_fsspec_url_writes_the_local_bytes_and_resumes(local, tmp
     assert {k for k in theirs if k.endswith(".png")} == {k for k in ours if k.endswith(".png")}
     assert all(theirs[name] == ours[name] for name in ours)
     assert load_index(url).equals(load_index(local))
+    # and shards packed from the URL are the shards of the local dataset
+    from_url, from_local = (
+        write_shards(url, tmp_path / "u", per_shard=5),
+        write_shards(local, tmp_path / "l", per_shard=5),
+    )
+    assert [Path(p).read_bytes() for p in from_url] == [Path(p).read_bytes() for p in from_local]
     # a run killed after some candidates: the staging ledger is cut back and the index is gone
     ledger = staging / "work" / f"{GROUPS[1]}.jsonl"
     ledger.write_bytes(b"".join(ledger.read_bytes().splitlines(keepends=True)[:3]))

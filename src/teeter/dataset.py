@@ -585,30 +585,30 @@ def _command_for(config: GenerateConfig, out: str | Path) -> str:
 # --- reading a dataset ----------------------------------------------------------------------
 
 
-def _read_bytes(data: str | Path, name: str) -> bytes:
-    """A file of a dataset folder or URL; DatasetError if it is not there."""
-    if is_url(data):
-        import fsspec
+def read_file(data: str | Path, name: str) -> bytes:
+    """One file of a dataset folder or URL, ``name`` relative to it; DatasetError if it is missing."""
+    try:
+        if is_url(data):
+            import fsspec
 
-        fs, root = fsspec.core.url_to_fs(str(data))
-        path = f"{root.rstrip('/')}/{name}"
-        if fs.exists(path):
-            return fs.cat_file(path)
-    elif (Path(data) / name).exists():
+            fs, root = fsspec.core.url_to_fs(str(data))
+            return fs.cat_file(f"{root.rstrip('/')}/{name}")
         return (Path(data) / name).read_bytes()
-    raise DatasetError(f"{data} has no {name}; make one with: teeter generate --out {data}")
+    except FileNotFoundError:
+        hint = f"; make one with: teeter generate --out {data}" if "/" not in name else ""
+        raise DatasetError(f"{data} has no {name}{hint}") from None
 
 
 def load_index(data: str | Path) -> pd.DataFrame:
     """The index of a dataset folder (or URL) as a DataFrame; DatasetError if there is none."""
     import io
 
-    return pd.read_parquet(io.BytesIO(_read_bytes(data, "index.parquet")))
+    return pd.read_parquet(io.BytesIO(read_file(data, "index.parquet")))
 
 
 def load_card(data: str | Path) -> dict[str, Any]:
     """The dataset card (dataset.json) of a dataset folder or URL."""
-    return json.loads(_read_bytes(data, "dataset.json"))
+    return json.loads(read_file(data, "dataset.json"))
 
 
 def _row(data: str | Path, scene_id: str) -> pd.Series:

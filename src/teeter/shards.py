@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from . import __version__
-from .dataset import DatasetError, load_card, load_index
+from .dataset import DatasetError, load_card, load_index, read_file
 
 MANIFEST = "shards.json"
 JSON_COLUMNS = ("scene", "final_positions", "final_orientations")
@@ -75,7 +75,7 @@ def write_shards(
     masks: bool = True,
     progress: bool = False,
 ) -> list[str]:
-    """Write the scenes of dataset folder ``data`` into tar shards of ``per_shard`` scenes in
+    """Write the scenes of dataset folder (or URL) ``data`` into tar shards of ``per_shard`` scenes in
     ``out`` (a folder or fsspec URL) and return the shard paths, in order.
 
     Each shard is written under a temporary name and renamed when complete, and the manifest
@@ -85,7 +85,6 @@ def write_shards(
 
     if per_shard < 1:
         raise DatasetError(f"--per-shard must be at least 1 (got {per_shard})")
-    data = Path(data)
     df = load_index(data)
     card = load_card(data)
     fs, root = _fs(out)
@@ -105,9 +104,9 @@ def write_shards(
         with tarfile.open(fileobj=buf, mode="w", format=tarfile.USTAR_FORMAT) as tar:
             for row in chunk:
                 key = row["scene_id"]
-                _member(tar, f"{key}.png", (data / row["image"]).read_bytes())
+                _member(tar, f"{key}.png", read_file(data, row["image"]))
                 if masks and row.get("mask"):
-                    _member(tar, f"{key}.mask.png", (data / row["mask"]).read_bytes())
+                    _member(tar, f"{key}.mask.png", read_file(data, row["mask"]))
                 _member(tar, f"{key}.json", json.dumps(_record(row), sort_keys=True).encode())
                 bar.update(1)
         tmp = f"{root}/.{name}.tmp"
