@@ -485,7 +485,7 @@ def build_parser() -> argparse.ArgumentParser:
     h.set_defaults(func=cmd_sheet)
 
     sh = sub.add_parser("shards", help="pack a dataset into WebDataset-style tar shards (png + json each)")
-    sh.add_argument("data", help="dataset folder")
+    sh.add_argument("data", help="dataset folder or URL")
     sh.add_argument("--out", required=True, help="folder or fsspec URL for shard-NNNNNN.tar and shards.json")
     sh.add_argument("--per-shard", type=_positive("--per-shard"), default=1000, help="default 1000")
     sh.add_argument("--no-masks", action="store_true", help="leave the block-id masks out")

@@ -38,7 +38,7 @@ from torch import nn
 from torch.utils.data import DataLoader, IterableDataset, get_worker_info
 
 from . import versions
-from .dataset import DatasetError, load_index
+from .dataset import DatasetError, is_url, load_index
 from .models import DEFAULT_MODEL, SPECS, ModelError, StabilityNet, build_model, default_size
 from .shards import is_shard_source, iter_shards, read_manifest, shard_paths
 
@@ -583,6 +583,11 @@ class _Feed:
 def _folder_feed(cfg: TrainConfig, dist: Dist, device: torch.device, progress: bool) -> _Feed:
     from torch.utils.data import DistributedSampler
 
+    if is_url(cfg.data):
+        raise TrainError(
+            f"{cfg.data} has no shards.json; to train from a URL, pack shards first: "
+            f"teeter shards {cfg.data} --out SHARDS"
+        )
     index = load_index(cfg.data)
     train_rows = cap_per_group(select_rows(index, cfg.train_groups, "train"), cfg.max_train_per_group)
     if train_rows.empty:
