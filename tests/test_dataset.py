@@ -53,6 +53,17 @@ def test_groups_are_balanced_and_split_half_half_within_each_label(one_worker):
     assert all((one_worker / p).exists() for p in df["image"])
 
 
+def test_index_is_written_one_group_at_a_time(one_worker):
+    import pyarrow.parquet as pq
+
+    meta = pq.ParquetFile(one_worker / "index.parquet")
+    groups = [
+        set(meta.read_row_group(k, columns=["group"]).column(0).to_pylist())
+        for k in range(meta.num_row_groups)
+    ]
+    assert groups == [{g} for g in GROUPS]
+
+
 def test_card_records_parameters_versions_counts_and_acceptance(one_worker):
     card = load_card(one_worker)
     assert card["parameters"]["seed"] == 11 and card["parameters"]["per_group"] == 6

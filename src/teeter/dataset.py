@@ -511,6 +511,38 @@ def _index_rows(group: str, rows: list[dict[str, Any]], config: GenerateConfig) 
     return out
 
 
+def _index_schema(config: GenerateConfig) -> Any:
+    """The Arrow schema of index.parquet (column order as :func:`_index_rows` builds the rows)."""
+    import pyarrow as pa
+
+    text, whole, real, flag = pa.large_string(), pa.int64(), pa.float64(), pa.bool_()
+    return pa.schema(
+        [
+            ("scene_id", text),
+            ("group", text),
+            ("n_blocks", whole),
+            ("depth", text),
+            ("sizes", text),
+            ("split", text),
+            ("stable", flag),
+            ("image", text),
+            ("mask", text if config.mask else pa.null()),
+            ("candidate", whole),
+            ("height", real),
+            ("n_moved", whole),
+            ("max_displacement", real),
+            ("fragile", flag if config.nudges else pa.null()),
+            ("moved", pa.list_(whole)),
+            ("displacement", pa.list_(real)),
+            ("rotation", pa.list_(real)),
+            ("first_exceeded", pa.list_(real)),
+            ("final_positions", text),
+            ("final_orientations", text),
+            ("scene", text),
+        ]
+    )
+
+
 def write_index(
     out: Path,
     config: GenerateConfig,
@@ -519,48 +551,53 @@ def write_index(
     seconds: float = 0.0,
     name: str | None = None,
 ) -> Path:
-    """Write index.parquet and dataset.json from the ledgers (atomically, last)."""
+    """Write index.parquet and dataset.json from the ledgers (atomically, last).
+
+    The index is written one group at a time (a row group each), so the client holds one
+    group's rows, not the whole dataset's.
+    """
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    records, groups_card = [], {}
-    for group in config.groups:
-        rows = _read_ledger(out / "work" / f"{group}.jsonl")
-        index_rows = _index_rows(group, rows, config)
-        if len(index_rows) < config.per_group:
-            raise DatasetError(f"{group}: only {len(index_rows)} of {config.per_group} scenes are made")
-        last = max(r["candidate"] for r in index_rows)
-        considered = [r for r in rows if r["index"] <= last]
-        frag = [r["fragile"] for r in index_rows if r["fragile"] is not None]
-        groups_card[group] = {
-            "scenes": len(index_rows),
-            "stable": sum(r["stable"] for r in index_rows),
-            "train": sum(r["split"] == "train" for r in index_rows),
-            "test": sum(r["split"] == "test" for r in index_rows),
-            "candidates": len(considered),
-            "acceptance_rate": round(len(index_rows) / len(considered), 4),
-            "natural_stable_rate": round(sum(r["stable"] for r in considered) / len(considered), 4),
-            "fragile_rate": round(sum(frag) / len(frag), 4) if frag else None,
-            "seconds_per_candidate": round(float(np.mean([r["seconds"] for r in considered])), 4),
-        }
-        records.extend(index_rows)
-    df = pd.DataFrame.from_records(records)
-    buf = pa.BufferOutputStream()
-    pq.write_table(pa.Table.from_pandas(df, preserve_index=False), buf)
-    _atomic_write(out / "index.parquet", buf.getvalue().to_pybytes())
+    schema = _index_schema(config)
+    groups_card: dict[str, dict[str, Any]] = {}
+    tmp = out / f".index.parquet.{os.getpid()}.tmp"
+    try:
+        with pq.ParquetWriter(tmp, schema) as writer:
+            for group in config.groups:
+                rows = _read_ledger(out / "work" / f"{group}.jsonl")
+                index_rows = _index_rows(group, rows, config)
+                if len(index_rows) < config.per_group:
+                    made = f"only {len(index_rows)} of {config.per_group} scenes are made"
+                    raise DatasetError(f"{group}: {made}")
+                assert list(index_rows[0]) == schema.names
+                writer.write_table(pa.Table.from_pylist(index_rows, schema=schema))
+                last = max(r["candidate"] for r in index_rows)
+                considered = [r for r in rows if r["index"] <= last]
+                frag = [r["fragile"] for r in index_rows if r["fragile"] is not None]
+                groups_card[group] = {
+                    "scenes": len(index_rows),
+                    "stable": sum(r["stable"] for r in index_rows),
+                    "train": sum(r["split"] == "train" for r in index_rows),
+                    "test": sum(r["split"] == "test" for r in index_rows),
+                    "candidates": len(considered),
+                    "acceptance_rate": round(len(index_rows) / len(considered), 4),
+                    "natural_stable_rate": round(sum(r["stable"] for r in considered) / len(considered), 4),
+                    "fragile_rate": round(sum(frag) / len(frag), 4) if frag else None,
+                    "seconds_per_candidate": round(float(np.mean([r["seconds"] for r in considered])), 4),
+                }
+        tmp.replace(out / "index.parquet")
+    finally:
+        tmp.unlink(missing_ok=True)
+    counts = {k: sum(g[k] for g in groups_card.values()) for k in ("scenes", "stable", "train", "test")}
     card = {
         "name": name or out.name,
         "made_by": f"teeter {__version__}",
         "command": command or _command_for(config, out),
         "parameters": json.loads(json.dumps(asdict(config))),
         "versions": versions("pybullet", "numpy", "pandas", "pyarrow"),
-        "counts": {
-            "scenes": len(df),
-            "stable": int(df["stable"].sum()),
-            "train": int((df["split"] == "train").sum()),
-            "test": int((df["split"] == "test").sum()),
-        },
-        "base_rate_stable": round(float(df["stable"].mean()), 4),
+        "counts": counts,
+        "base_rate_stable": round(counts["stable"] / counts["scenes"], 4),
         "groups": groups_card,
         "seconds_last_run": round(seconds, 1),
     }
