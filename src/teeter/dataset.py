@@ -622,18 +622,39 @@ def _command_for(config: GenerateConfig, out: str | Path) -> str:
 # --- reading a dataset ----------------------------------------------------------------------
 
 
-def read_file(data: str | Path, name: str) -> bytes:
-    """One file of a dataset folder or URL, ``name`` relative to it; DatasetError if it is missing."""
+def _open(data: str | Path, name: str) -> Any:
+    """A file of a dataset folder or URL opened for reading; DatasetError if it is missing."""
     try:
         if is_url(data):
             import fsspec
 
             fs, root = fsspec.core.url_to_fs(str(data))
-            return fs.cat_file(f"{root.rstrip('/')}/{name}")
-        return (Path(data) / name).read_bytes()
+            return fs.open(f"{root.rstrip('/')}/{name}", "rb")
+        return open(Path(data) / name, "rb")
     except FileNotFoundError:
         hint = f"; make one with: teeter generate --out {data}" if "/" not in name else ""
         raise DatasetError(f"{data} has no {name}{hint}") from None
+
+
+def read_file(data: str | Path, name: str) -> bytes:
+    """One file of a dataset folder or URL, ``name`` relative to it; DatasetError if it is missing."""
+    with _open(data, name) as f:
+        return f.read()
+
+
+def iter_index(data: str | Path, batch: int = 1000) -> Iterator[dict[str, Any]]:
+    """The index rows one by one as plain Python values (lists, None), reading ``batch`` rows at
+    a time, so that a million-scene index is never all in memory."""
+    import pyarrow.parquet as pq
+
+    f = _open(data, "index.parquet")
+
+    def rows() -> Iterator[dict[str, Any]]:
+        with f:
+            for part in pq.ParquetFile(f).iter_batches(batch_size=batch):
+                yield from part.to_pylist()
+
+    return rows()
 
 
 def load_index(data: str | Path) -> pd.DataFrame:

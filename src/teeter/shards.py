@@ -21,13 +21,14 @@ import math
 import tarfile
 from collections import Counter
 from collections.abc import Iterable, Iterator
+from itertools import islice
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from . import __version__
-from .dataset import DatasetError, load_card, load_index, read_file
+from .dataset import DatasetError, iter_index, load_card, read_file
 
 MANIFEST = "shards.json"
 JSON_COLUMNS = ("scene", "final_positions", "final_orientations")
@@ -85,7 +86,7 @@ def write_shards(
 
     if per_shard < 1:
         raise DatasetError(f"--per-shard must be at least 1 (got {per_shard})")
-    df = load_index(data)
+    rows = iter_index(data)
     card = load_card(data)
     fs, root = _fs(out)
     base = str(out).rstrip("/")
@@ -93,19 +94,19 @@ def write_shards(
         fs.makedirs(root, exist_ok=True)
     except OSError as e:
         raise DatasetError(f"cannot write to {out}: {e.strerror or e}") from None
-    rows = df.to_dict("records")
-    n_shards = max(1, math.ceil(len(rows) / per_shard))
-    paths, counts, by_part = [], [], []
-    bar = tqdm(total=len(rows), desc="shards", unit="scene", disable=not progress)
-    for s in range(n_shards):
-        chunk = rows[s * per_shard : (s + 1) * per_shard]
-        name = f"shard-{s:06d}.tar"
+    paths: list[str] = []
+    shards: list[dict[str, Any]] = []
+    any_mask = False
+    bar = tqdm(total=card["counts"]["scenes"], desc="shards", unit="scene", disable=not progress)
+    while chunk := list(islice(rows, per_shard)):
+        name = f"shard-{len(paths):06d}.tar"
         buf = io.BytesIO()
         with tarfile.open(fileobj=buf, mode="w", format=tarfile.USTAR_FORMAT) as tar:
             for row in chunk:
                 key = row["scene_id"]
                 _member(tar, f"{key}.png", read_file(data, row["image"]))
                 if masks and row.get("mask"):
+                    any_mask = True
                     _member(tar, f"{key}.mask.png", read_file(data, row["mask"]))
                 _member(tar, f"{key}.json", json.dumps(_record(row), sort_keys=True).encode())
                 bar.update(1)
@@ -114,20 +115,17 @@ def write_shards(
             f.write(buf.getvalue())
         fs.mv(tmp, f"{root}/{name}")
         paths.append(f"{base}/{name}")
-        counts.append(len(chunk))
-        by_part.append(dict(sorted(Counter(f"{r['group']}/{r['split']}" for r in chunk).items())))
+        counts = dict(sorted(Counter(f"{r['group']}/{r['split']}" for r in chunk).items()))
+        shards.append({"name": name, "scenes": len(chunk), "counts": counts})
     bar.close()
     manifest = {
         "made_by": f"teeter {__version__}",
         "source": str(data),
         "source_command": card.get("command"),
-        "scenes": len(rows),
+        "scenes": sum(s["scenes"] for s in shards),
         "per_shard": per_shard,
-        "masks": bool(masks and df.get("mask") is not None and df["mask"].notna().any()),
-        "shards": [
-            {"name": Path(p).name, "scenes": c, "counts": k}
-            for p, c, k in zip(paths, counts, by_part, strict=True)
-        ],
+        "masks": any_mask,
+        "shards": shards,
     }
     with fs.open(f"{root}/{MANIFEST}", "wb") as f:
         f.write((json.dumps(manifest, indent=2) + "\n").encode())
