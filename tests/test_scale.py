@@ -31,7 +31,7 @@ from teeter.dataset import (
     make_scene,
     ordered_results,
 )
-from teeter.shards import iter_shards, read_manifest, shard_paths, write_shards
+from teeter.shards import iter_shards, shard_paths, write_shards
 
 distributed = pytest.importorskip("distributed", reason="needs dask[distributed]")
 
@@ -230,32 +230,25 @@ def test_generate_to_an_fsspec_url_writes_the_local_bytes_and_resumes(local, tmp
     ledger = staging / "work" / f"{GROUPS[1]}.jsonl"
     ledger.write_bytes(b"".join(ledger.read_bytes().splitlines(keepends=True)[:3]))
     fs.rm_file(f"{url}/index.parquet")
-    assert (
-        main(
-            [
-                "generate",
-                "--out",
-                url,
-                "--staging",
-                str(staging),
-                "--groups",
-                ",".join(GROUPS),
-                "--per-group",
-                "6",
-                "--size",
-                "32",
-                "--seed",
-                "5",
-                "--mask",
-                "--workers",
-                "1",
-                "--quiet",
-            ]
-        )
-        == 0
-    )
+    args = ["--groups", ",".join(GROUPS), "--per-group", "6", "--size", "32", "--seed", "5", "--mask"]
+    args += ["--workers", "1", "--quiet"]
+    assert main(["generate", "--out", url, "--staging", str(staging), *args]) == 0
     assert "12 scenes" in capsys.readouterr().out
     assert fs.cat_file(f"{url}/index.parquet") == ours["index.parquet"]
+    # a bucket wiped behind the ledgers' back: the pictures are made again, not taken on trust
+    fs.rm(f"{url}/images", recursive=True)
+    fs.rm_file(fs.find(f"{url}/masks")[-1])
+    assert main(["generate", "--out", url, "--staging", str(staging), *args]) == 0
+    capsys.readouterr()
+    theirs = {p.split("/generated/", 1)[1]: fs.cat_file(p) for p in fs.find(url)}
+    assert all(theirs[name] == ours[name] for name in ours)
+    # one staging folder serves one URL; --staging means nothing for a local --out
+    assert main(["generate", "--out", "memory://teeter-test/other", "--staging", str(staging), *args]) == 2
+    assert "holds the ledgers of memory://teeter-test/generated" in capsys.readouterr().err
+    assert main(["generate", "--out", str(tmp_path / "plain"), "--staging", str(staging), *args]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--staging is only for an --out URL" in err
+    assert not (tmp_path / "plain").exists()
     assert main(["generate", "--out", "nosuchscheme://x/y", "--per-group", "2", "--quiet"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "cannot write to nosuchscheme://x/y" in err, err
@@ -344,6 +337,17 @@ def test_shard_stream_shuffles_by_seed_and_epoch_and_keeps_each_scene_once(local
     assert first != second and first != sorted(first)
 
 
+def test_shard_stream_interleaves_shards_so_batches_mix_the_groups(local, tmp_path):
+    from teeter.training import ShardStream
+
+    write_shards(local, tmp_path / "s", per_shard=6)  # one group per shard, as at the default size
+    paths = shard_paths(tmp_path / "s")
+    groups = [g for *_, g in ShardStream(paths, size=16, ids=True, shuffle=True, buffer=1, interleave=2)]
+    assert len(groups) == 12 and all(a != b for a, b in zip(groups, groups[1:]))
+    alone = [g for *_, g in ShardStream(paths, size=16, ids=True, shuffle=True, buffer=1, interleave=1)]
+    assert sorted(alone) == sorted(groups) and sum(a != b for a, b in zip(alone, alone[1:])) == 1
+
+
 def test_train_and_evaluate_from_shards(local, tmp_path):
     write_shards(local, tmp_path / "s", per_shard=4, masks=False)
     run = tmp_path / "run"
@@ -377,36 +381,58 @@ def test_train_from_shards_bad_input_is_one_line_and_exit_2(local, tmp_path, cap
     assert not (tmp_path / "r" / "last.pt").exists()
 
 
-def test_torchrun_two_processes_train_from_their_own_shards(local, tmp_path):
-    """Two gloo ranks, each streaming its own shards: one writer, the validation scenes of a
-    single-process run, and a checkpoint."""
-    write_shards(local, tmp_path / "s", per_shard=3, masks=False)
-    run = tmp_path / "ddp"
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2"]
-    cmd += [
-        "-m",
-        "teeter",
-        "train",
-        "--data",
-        str(tmp_path / "s"),
-        "--out",
-        str(run),
-        "--model",
-        "towernet-s",
-    ]
-    cmd += ["--epochs", "2", "--size", "16", "--batch-size", "2", "--quiet", "--device", "cpu"]
-    done = subprocess.run(
-        cmd, capture_output=True, text=True, timeout=240, env={**os.environ, "OMP_NUM_THREADS": "1"}
-    )
-    assert done.returncode == 0, done.stderr[-2000:]
-    rec = json.loads((run / "config.json").read_text())
-    assert rec["world_size"] == 2 and rec["data_kind"] == "shards"
+DRIVER = """
+import sys
+from teeter.training import TrainConfig, end_distributed, train
+
+cfg = TrainConfig(data=sys.argv[1], out=sys.argv[2], model="towernet-s", epochs=2, size=16, batch_size=2,
+                  device="cpu", val_fraction=0.25)
+if sys.argv[3] == "first":
+    train(cfg, progress=False, stop_after=1)
+else:
+    train(cfg, progress=False, resume=sys.argv[3] == "rest")
+end_distributed()
+"""
+
+
+def test_torchrun_two_processes_on_uneven_shards_step_together_and_resume_exactly(local, tmp_path):
+    """Two gloo ranks, each streaming its own shards of unequal size: the same number of steps
+    on both, one writer, the validation scenes of one process, and a run stopped after one epoch
+    and resumed ends with the weights of a run never stopped."""
+    torch = pytest.importorskip("torch")
     from teeter.training import in_validation
 
-    train = load_index(local).query("split == 'train'")["scene_id"]
-    assert rec["counts"]["validation"] == sum(in_validation(s, 0, 0.1) for s in train)
-    assert sorted(p.name for p in run.glob("*.pt")) == ["best.pt", "last.pt"]
-    assert (run / "predictions.csv").exists() and len(read_manifest(tmp_path / "s")["shards"]) == 4
+    write_shards(local, tmp_path / "s", per_shard=5, masks=False)  # shards of 5, 5 and 2 scenes
+    driver = tmp_path / "driver.py"
+    driver.write_text(DRIVER)
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    for name, how in (("whole", "whole"), ("resumed", "first"), ("resumed", "rest")):
+        cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2"]
+        cmd += [str(driver), str(tmp_path / "s"), str(tmp_path / name), how]
+        done = subprocess.run(cmd, capture_output=True, text=True, timeout=240, env=env)
+        assert done.returncode == 0, done.stderr[-2000:]
+    rec = json.loads((tmp_path / "whole" / "config.json").read_text())
+    assert rec["world_size"] == 2 and rec["data_kind"] == "shards"
+    train = load_index(local).query("split == 'train'")
+    assert rec["counts"]["validation"] == sum(in_validation(s, 0, 0.25) for s in train["scene_id"])
+    # rank 0 reads shards 0 and 2, rank 1 shard 1: the busier rank sets everyone's step count
+    ranks = [
+        [
+            r["scene_id"]
+            for _, r in iter_shards(tmp_path / "s", rank=k, world=2, decode=False)
+            if r["split"] == "train"
+        ]
+        for k in (0, 1)
+    ]
+    fit = [sum(not in_validation(s, 0, 0.25) for s in ids) for ids in ranks]
+    assert fit[0] != fit[1] and rec["steps_per_epoch"] == -(-max(fit) // 2)
+    assert sorted(p.name for p in (tmp_path / "whole").glob("*.pt")) == ["best.pt", "last.pt"]
+    whole, resumed = (torch.load(tmp_path / n / "last.pt", weights_only=False) for n in ("whole", "resumed"))
+    timeless = [
+        [{k: v for k, v in row.items() if k != "seconds"} for row in r["history"]] for r in (whole, resumed)
+    ]
+    assert timeless[0] == timeless[1] and len(timeless[0]) == 2
+    assert all(torch.equal(whole["model_state"][k], resumed["model_state"][k]) for k in whole["model_state"])
 
 
 def test_shards_cli_and_bad_input(local, tmp_path, capsys):

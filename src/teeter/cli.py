@@ -242,7 +242,7 @@ def _command_line(args: argparse.Namespace) -> str:
 
 def cmd_train(args: argparse.Namespace) -> int:
     from .models import DEFAULT_MODEL
-    from .training import TrainConfig, train_and_evaluate
+    from .training import TrainConfig, end_distributed, train_and_evaluate
 
     config = TrainConfig(
         data=args.data,
@@ -263,7 +263,10 @@ def cmd_train(args: argparse.Namespace) -> int:
         threads=args.threads,
         loader_workers=args.loader_workers,
     )
-    ev = train_and_evaluate(config, resume=args.resume, progress=not args.quiet)
+    try:
+        ev = train_and_evaluate(config, resume=args.resume, progress=not args.quiet)
+    finally:
+        end_distributed()
     if ev:
         m = ev["pooled"]
         lo, hi = m["ci95"]

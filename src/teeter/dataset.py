@@ -318,6 +318,25 @@ class _Remote:
     def put(self, rel: str, data: bytes) -> None:
         self.fs.pipe_file(f"{self.root}/{rel}", data)
 
+    def claim(self, config: GenerateConfig) -> None:
+        """Refuse a URL that holds a dataset made with other parameters."""
+        path = f"{self.root}/work/config.json"
+        if self.fs.exists(path):
+            theirs = json.loads(self.fs.cat_file(path))
+            if theirs != json.loads(json.dumps(config.identity())):
+                raise DatasetError(
+                    f"{self.url} holds a dataset made with other parameters; "
+                    "rerun with the same arguments or choose another --out"
+                )
+
+    def pictures(self) -> set[str]:
+        """The files under images/ and masks/ at the URL, relative to it."""
+        found = set()
+        for sub in ("images", "masks"):
+            if self.fs.exists(f"{self.root}/{sub}"):
+                found |= {p[len(self.root) + 1 :] for p in self.fs.find(f"{self.root}/{sub}")}
+        return found
+
     def publish(self, local: Path) -> str:
         """Upload the ledgers, the card and then the index of the finished dataset in ``local``."""
         for path in sorted((local / "work").glob("*")):
@@ -325,6 +344,33 @@ class _Remote:
         self.put("dataset.json", (local / "dataset.json").read_bytes())
         self.put("index.parquet", (local / "index.parquet").read_bytes())
         return f"{self.url}/index.parquet"
+
+
+def _claim_staging(local: Path, remote: _Remote) -> None:
+    """A staging folder serves one URL: refuse to resume another URL's ledgers."""
+    path = local / "work" / "target.json"
+    if path.exists():
+        url = json.loads(path.read_text())["url"]
+        if url != remote.url:
+            raise DatasetError(f"staging folder {local} holds the ledgers of {url}; choose another --staging")
+    else:
+        _atomic_write(path, json.dumps({"url": remote.url}).encode())
+
+
+def _drop_missing(local: Path, config: GenerateConfig, have: set[str]) -> None:
+    """Cut each staging ledger back to before its first accepted scene whose picture is not at
+    the URL (a wiped or half-copied bucket), so that the run makes those scenes again."""
+    for group in config.groups:
+        path = local / "work" / f"{group}.jsonl"
+        rows = _read_ledger(path)
+        gone = [
+            i
+            for i, r in enumerate(rows)
+            if r["accepted"] and (r["image"] not in have or (r["mask"] is not None and r["mask"] not in have))
+        ]
+        if gone:
+            lines = path.read_bytes().splitlines(keepends=True)
+            _atomic_write(path, b"".join(lines[: gone[0]]))
 
 
 def generate(
@@ -345,11 +391,17 @@ def generate(
     """
     from tqdm.auto import tqdm
 
-    remote = _Remote(str(out)) if is_url(out) else None
-    local = Path(staging) if staging else staging_folder(str(out)) if remote else Path(out)
+    if staging is not None and not is_url(out):
+        raise DatasetError("--staging is only for an --out URL; a local --out keeps its own ledgers")
+    local = (Path(staging) if staging else staging_folder(str(out))) if is_url(out) else Path(out)
     _check_args(config, local)
     _claim(local, config)
-    if remote is not None:
+    remote = None
+    if is_url(out):
+        remote = _Remote(str(out))
+        _claim_staging(local, remote)
+        remote.claim(config)
+        _drop_missing(local, config, remote.pictures())
         put = remote.put
     else:
 

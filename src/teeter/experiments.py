@@ -29,7 +29,7 @@ from . import __version__, paper
 from .dataset import load_card, load_index
 from .models import DEFAULT_MODEL
 from .scenes import GROUP_NAMES, parse_group
-from .training import TrainConfig, TrainError, train_and_evaluate
+from .training import TrainConfig, TrainError, recorded_config, train_and_evaluate
 
 EXPERIMENTS = ("intra", "cross", "general", "pilot")
 BLOCKS = ("4B", "6B", "10B", "14B")
@@ -92,7 +92,7 @@ def _run(cfg: TrainConfig, progress: bool) -> dict[str, Any]:
     """Train and evaluate, resuming a run folder left by an earlier (killed) call."""
     run = Path(cfg.out)
     if (run / "config.json").exists():
-        had = json.loads((run / "config.json").read_text())["config"]
+        had = recorded_config(json.loads((run / "config.json").read_text())["config"])
         now = json.loads(json.dumps(asdict(cfg.resolved())))
         diff = sorted(k for k in now if k not in ("device", "threads") and had.get(k) != now[k])
         if diff:

@@ -148,6 +148,19 @@ def read_manifest(source: str | Path) -> dict[str, Any]:
         return json.loads(f.read())
 
 
+def group_counts(source: str | Path) -> dict[str, dict[str, int]]:
+    """{group: {split: scenes}} of a shard folder, from its manifest ({} for one tar file)."""
+    out: dict[str, dict[str, int]] = {}
+    if str(source).rstrip("/").endswith(".tar"):
+        return out
+    for shard in read_manifest(source)["shards"]:
+        for key, n in shard.get("counts", {}).items():
+            group, split = key.split("/")
+            out.setdefault(group, {}).setdefault(split, 0)
+            out[group][split] += n
+    return out
+
+
 def shard_paths(source: str | Path) -> list[str]:
     """The shards of a shard folder (from its manifest, in order), or ``source`` itself if it is
     one tar file."""

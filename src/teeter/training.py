@@ -20,14 +20,15 @@ from __future__ import annotations
 
 import csv
 import hashlib
+import heapq
 import io
 import json
 import math
 import os
 import time
-from collections.abc import Iterator
-from contextlib import nullcontext
-from dataclasses import asdict, dataclass, field, replace
+from collections.abc import Callable, Iterator
+from dataclasses import MISSING, asdict, dataclass, field, fields, replace
+from itertools import islice
 from pathlib import Path
 from typing import Any
 
@@ -40,7 +41,7 @@ from torch.utils.data import DataLoader, IterableDataset, get_worker_info
 from . import versions
 from .dataset import DatasetError, is_url, load_index
 from .models import DEFAULT_MODEL, SPECS, ModelError, StabilityNet, build_model, default_size
-from .shards import is_shard_source, iter_shards, read_manifest, shard_paths
+from .shards import group_counts, is_shard_source, iter_shards, shard_paths
 
 Z95 = 1.959963984540054
 
@@ -162,6 +163,19 @@ def init_distributed(device: torch.device) -> Dist:
     if not dist.is_initialized():
         dist.init_process_group(backend="nccl" if device.type == "cuda" else "gloo")
     return Dist(dist.get_rank(), dist.get_world_size())
+
+
+def end_distributed() -> None:
+    """Leave the process group, if any, before the process exits.
+
+    A process that exits with its gloo group alive can abort in interpreter shutdown
+    (pytorch/pytorch#179291). The group outlives each :func:`train` call, so that several runs in
+    one torchrun process share it; the command line ends it once, at the end.
+    """
+    import torch.distributed as dist
+
+    if dist.is_available() and dist.is_initialized():
+        dist.destroy_process_group()
 
 
 # --- data -----------------------------------------------------------------------------------
@@ -321,8 +335,9 @@ class ShardStream(IterableDataset):
 
     ``split``, ``groups`` and ``part`` ("fit" or "val", by :func:`in_validation`) filter the
     scenes. With ``shuffle`` each epoch (:meth:`set_epoch`) reads the shards in an order drawn
-    from (seed, epoch) through a shuffle buffer of ``buffer`` scenes; DataLoader workers split
-    the shards among themselves. Images are prepared exactly as for a dataset folder.
+    from (seed, epoch), ``interleave`` of them at a time, through a shuffle buffer of ``buffer``
+    scenes; DataLoader workers split the shards among themselves. Images are prepared exactly
+    as for a dataset folder.
     """
 
     def __init__(
@@ -337,11 +352,13 @@ class ShardStream(IterableDataset):
         seed: int = 0,
         shuffle: bool = False,
         buffer: int = 2000,
+        interleave: int = 16,
         ids: bool = False,
     ) -> None:
         self.paths, self.size, self.split, self.groups = list(paths), size, split, groups
         self.part, self.val_fraction, self.seed = part, val_fraction, seed
         self.shuffle, self.buffer, self.ids, self.epoch = shuffle, buffer, ids, 0
+        self.interleave = max(1, interleave)
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = epoch
@@ -367,16 +384,33 @@ class ShardStream(IterableDataset):
             if self._keep(record):
                 yield png, record
 
+    def _interleaved(self, paths: list[str]) -> Iterator[tuple[bytes, dict[str, Any]]]:
+        """The kept scenes of ``paths``, read from ``interleave`` shards at once, one scene from
+        each in turn: shards are written in index order, one group after another, so this is
+        what mixes the groups in a batch (with the shuffle buffer after it)."""
+        queue = iter(paths)
+        open_ = [self.records([p]) for p in islice(queue, self.interleave)]
+        while open_:
+            for reader in list(open_):
+                got = next(reader, None)
+                if got is None:
+                    open_.remove(reader)
+                    following = next(queue, None)
+                    if following is not None:
+                        open_.append(self.records([following]))
+                    continue
+                yield got
+
     def __iter__(self) -> Iterator[tuple[Any, ...]]:
         rng = np.random.default_rng([self.seed, self.epoch, 6131])
         paths = [self.paths[i] for i in rng.permutation(len(self.paths))] if self.shuffle else self.paths
         info = get_worker_info()
         if info is not None:
             paths = paths[info.id :: info.num_workers]
-        items = (self.item(png, r) for png, r in self.records(paths))
         if not self.shuffle:
-            yield from items
+            yield from (self.item(png, r) for png, r in self.records(paths))
             return
+        items = (self.item(png, r) for png, r in self._interleaved(paths))
         held: list[tuple[Any, ...]] = []
         for item in items:
             if len(held) < self.buffer:
@@ -389,19 +423,8 @@ class ShardStream(IterableDataset):
             yield held[k]
 
 
-def shard_groups(source: str | Path) -> dict[str, dict[str, int]]:
-    """{group: {split: scenes}} of a shard folder, from its manifest."""
-    out: dict[str, dict[str, int]] = {}
-    for shard in read_manifest(source)["shards"] if not str(source).endswith(".tar") else []:
-        for key, n in shard.get("counts", {}).items():
-            group, split = key.split("/")
-            out.setdefault(group, {}).setdefault(split, 0)
-            out[group][split] += n
-    return out
-
-
 def _check_shard_groups(source: str, groups: tuple[str, ...] | None) -> None:
-    have = shard_groups(source)
+    have = group_counts(source)
     missing = [g for g in groups or () if have and g not in have]
     if missing:
         raise TrainError(f"group(s) {', '.join(missing)} not in these shards; they have {', '.join(have)}")
@@ -506,8 +529,16 @@ def _lr_at(step: int, total: int, base: float) -> float:
     return base * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(1.0, t))))
 
 
+def recorded_config(record: dict[str, Any]) -> dict[str, Any]:
+    """A config as recorded in a run folder, with the defaults of settings added since it was
+    written, so that older runs still resume and are still reused."""
+    defaults = {f.name: f.default for f in fields(TrainConfig) if f.default is not MISSING}
+    return {**json.loads(json.dumps(defaults)), **record}
+
+
 def _comparable(cfg: dict[str, Any]) -> dict[str, Any]:
-    return {k: v for k, v in cfg.items() if k not in ("epochs", "out", "device", "test_groups", "threads")}
+    skip = ("epochs", "out", "device", "test_groups", "threads")
+    return {k: v for k, v in recorded_config(cfg).items() if k not in skip}
 
 
 @torch.no_grad()
@@ -568,7 +599,7 @@ CALIBRATION = 2048
 class _Feed:
     """What the loop needs from a data source: batches per epoch, and what is held in memory."""
 
-    batches: Any
+    batches: Callable[[int], Iterator[tuple[torch.Tensor, torch.Tensor]]]
     """epoch -> iterator of (uint8 images, fall labels) on the device."""
     steps: int
     calibration: torch.Tensor
@@ -634,40 +665,63 @@ def _shard_feed(cfg: TrainConfig, dist: Dist, device: torch.device) -> _Feed:
     mine = paths[dist.rank :: dist.world]
     kw: dict[str, Any] = dict(size=cfg.size, split="train", groups=cfg.train_groups)
     kw.update(val_fraction=cfg.val_fraction, seed=cfg.seed)
-    # one pass over this process's shards: hold the validation scenes and the first training
-    # scenes (batch-norm statistics), count the rest
+    # one pass over this process's shards: hold the validation scenes and a seeded sample of the
+    # training scenes (batch-norm statistics), count the rest
     reader = ShardStream(mine, **kw)
-    held: dict[bool, list[tuple[Any, ...]]] = {True: [], False: []}
+    held_val: list[tuple[Any, ...]] = []
+    sample: list[tuple[int, str, tuple[Any, ...]]] = []
     n_fit = 0
     for png, record in reader.records():
-        val = in_validation(record["scene_id"], cfg.seed, cfg.val_fraction)
-        n_fit += not val
-        if val or len(held[False]) < CALIBRATION:
-            held[val].append(reader.item(png, record))
-    x_val, y_val = _stack(held[True], cfg.size)
-    calibration, _ = _stack(held[False], cfg.size)
-    n_train = n_fit + len(x_val)
-    totals = torch.tensor([n_train, len(x_val)], dtype=torch.float64)
+        sid = record["scene_id"]
+        if in_validation(sid, cfg.seed, cfg.val_fraction):
+            held_val.append(reader.item(png, record))
+            continue
+        n_fit += 1
+        rank = -int.from_bytes(hashlib.sha256(f"bn/{cfg.seed}/{sid}".encode()).digest()[:8], "big")
+        if len(sample) < CALIBRATION:
+            heapq.heappush(sample, (rank, sid, reader.item(png, record)))
+        elif rank > sample[0][0]:
+            heapq.heapreplace(sample, (rank, sid, reader.item(png, record)))
+    x_val, y_val = _stack(held_val, cfg.size)
+    calibration, _ = _stack([item for *_, item in sorted(sample, reverse=True)], cfg.size)
+    # [train half, validation, most batches of a process, -(fewest fit scenes of a process)]
+    local = [n_fit + len(x_val), len(x_val), math.ceil(n_fit / cfg.batch_size), -n_fit]
+    totals = torch.tensor(local, dtype=torch.float64)
     if dist.world > 1:
         import torch.distributed as tdist
 
         totals = totals.to(device)
-        tdist.all_reduce(totals)
-    n_all, n_val = (int(v) for v in totals.tolist())
+        sums, most = totals[:2].clone(), totals[2:].clone()
+        tdist.all_reduce(sums)
+        tdist.all_reduce(most, op=tdist.ReduceOp.MAX)
+        totals = torch.cat([sums, most])
+    n_all, n_val, steps, fewest = (int(v) for v in totals.tolist())
     if n_all == 0:
         raise TrainError(f"no training scenes in {cfg.data} for groups {cfg.train_groups}")
+    if -fewest == 0:
+        raise TrainError(
+            f"a process has no training scenes in its shards of {cfg.data}; write more, smaller shards "
+            "(teeter shards --per-shard N)"
+        )
     stream = ShardStream(mine, part="fit", shuffle=True, buffer=cfg.shuffle_buffer, **kw)
     loader = DataLoader(stream, batch_size=cfg.batch_size, num_workers=cfg.loader_workers)
 
     def batches(epoch: int) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
+        """``steps`` batches on every process: one with fewer scenes starts its epoch over, as
+        DistributedSampler pads, so that all take the same optimizer steps."""
         stream.set_epoch(epoch)
-        for x, stable in loader:
-            yield x.to(device), (1.0 - stable.float()).to(device)
+        made = 0
+        while True:
+            for x, stable in loader:
+                yield x.to(device), (1.0 - stable.float()).to(device)
+                made += 1
+                if made == steps:
+                    return
 
     rule = "validation: the first 8 bytes of sha256(f'{seed}/{scene_id}'), big-endian, < fraction * 2**64"
     return _Feed(
         batches,
-        max(1, math.ceil(n_fit / cfg.batch_size)),
+        steps,
         calibration.to(device),
         x_val.to(device),
         y_val,
@@ -687,15 +741,19 @@ def _val_sums(model: nn.Module, x: torch.Tensor, y: torch.Tensor, device: torch.
     return torch.tensor([loss, correct, float(len(yv))], dtype=torch.float64, device=device)
 
 
-def _average_batchnorm(model: nn.Module, world: int) -> None:
-    """Average the batch-norm statistics of all processes, so that every rank holds one model."""
+def _pool_batchnorm(model: nn.Module, n: int) -> None:
+    """Pool the batch-norm statistics of all processes, weighted by the ``n`` pictures each
+    measured them on, so that every rank holds one model."""
     import torch.distributed as tdist
 
     for m in model.modules():
         if isinstance(m, nn.modules.batchnorm._BatchNorm) and m.running_mean is not None:
-            for buf in (m.running_mean, m.running_var):
-                tdist.all_reduce(buf)
-                buf /= world
+            mean, var = m.running_mean, m.running_var
+            moments = torch.stack([torch.full_like(mean, n), n * mean, n * (var + mean * mean)])
+            tdist.all_reduce(moments)
+            total = moments[0].clamp(min=1)
+            mean.copy_(moments[1] / total)
+            var.copy_(moments[2] / total - mean * mean)
 
 
 def train(
@@ -764,8 +822,13 @@ def train(
             "device": str(device),
             "amp": use_amp,
             "world_size": dist.world,
-            "seeds": {"torch": cfg.seed, "split": [cfg.seed, 4241], "epoch": "seed * 1000 + epoch"},
+            "seeds": {
+                "torch": cfg.seed,
+                "split": "hash rule, see splits.json" if shards else [cfg.seed, 4241],
+                "epoch": "seed * 1000 + epoch",
+            },
             "counts": feed.counts,
+            "steps_per_epoch": feed.steps,
             "versions": versions("torch", "torchvision", "numpy"),
             "threads": torch.get_num_threads(),
         }
@@ -795,30 +858,33 @@ def train(
         gen = torch.Generator().manual_seed(cfg.seed * 1000 + epoch)
         net.train()
         sum_loss = sum_correct = seen = 0.0
-        # shards give processes uneven numbers of batches; join() lets the early ones wait
-        uneven = net.join() if feed.shared and dist.world > 1 else nullcontext()
-        with uneven:
-            for s, (x, y) in enumerate(feed.batches(epoch)):
-                if cfg.mirror:
-                    x = mirror(x, (torch.rand(len(x), generator=gen) < 0.5).to(device))
-                for g in opt.param_groups:
-                    g["lr"] = _lr_at(epoch * feed.steps + s, total, cfg.lr)
-                with _autocast(device):
-                    logits = net(x)
-                    loss = loss_fn(logits.float(), y)
-                opt.zero_grad(set_to_none=True)
-                scaler.scale(loss).backward()
-                scaler.step(opt)
-                scaler.update()
-                sum_loss += float(loss.detach()) * len(x)
-                sum_correct += float(((logits.detach() >= 0).float() == y).sum())
-                seen += len(x)
-                bar.update(1)
-                bar.set_postfix(
-                    epoch=f"{epoch + 1}/{cfg.epochs}",
-                    loss=f"{sum_loss / seen:.3f}",
-                    acc=f"{sum_correct / seen:.3f}",
-                )
+        for s, (x, y) in enumerate(feed.batches(epoch)):
+            if cfg.mirror:
+                x = mirror(x, (torch.rand(len(x), generator=gen) < 0.5).to(device))
+            for g in opt.param_groups:
+                g["lr"] = _lr_at(epoch * feed.steps + s, total, cfg.lr)
+            with _autocast(device):
+                logits = net(x)
+                loss = loss_fn(logits.float(), y)
+            opt.zero_grad(set_to_none=True)
+            scaler.scale(loss).backward()
+            scaler.step(opt)
+            scaler.update()
+            sum_loss += float(loss.detach()) * len(x)
+            sum_correct += float(((logits.detach() >= 0).float() == y).sum())
+            seen += len(x)
+            bar.update(1)
+            bar.set_postfix(
+                epoch=f"{epoch + 1}/{cfg.epochs}",
+                loss=f"{sum_loss / seen:.3f}",
+                acc=f"{sum_correct / seen:.3f}",
+            )
+        if feed.shared and dist.world > 1:
+            import torch.distributed as tdist
+
+            sums = torch.tensor([sum_loss, sum_correct, seen], dtype=torch.float64, device=device)
+            tdist.all_reduce(sums)
+            sum_loss, sum_correct, seen = sums.tolist()
         row = {
             "epoch": epoch,
             "train_loss": sum_loss / max(seen, 1),
@@ -828,7 +894,7 @@ def train(
             recalibrate_batchnorm(model, feed.calibration, device)
             together = feed.shared and dist.world > 1
             if together:
-                _average_batchnorm(model, dist.world)
+                _pool_batchnorm(model, len(feed.calibration))
             sums = _val_sums(model, feed.x_val, feed.y_val, device)
             if together:
                 import torch.distributed as tdist
@@ -879,9 +945,6 @@ def train(
         import torch.distributed as tdist
 
         tdist.barrier()
-        # a process that exits with its gloo group alive can abort in interpreter shutdown
-        # (pytorch/pytorch#179291); rank 0 still evaluates, the others are done
-        tdist.destroy_process_group()
     return TrainResult(run, best["epoch"], best["val_accuracy"], history, time.time() - t_start)
 
 
@@ -1000,6 +1063,7 @@ __all__ = [
     "TrainError",
     "TrainResult",
     "carve_validation",
+    "end_distributed",
     "evaluate",
     "load_images",
     "load_model",
