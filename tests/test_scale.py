@@ -245,6 +245,11 @@ def test_generate_to_an_fsspec_url_writes_the_local_bytes_and_resumes(local, tmp
     # one staging folder serves one URL; --staging means nothing for a local --out
     assert main(["generate", "--out", "memory://teeter-test/other", "--staging", str(staging), *args]) == 2
     assert "holds the ledgers of memory://teeter-test/generated" in capsys.readouterr().err
+    # a URL claimed by another dataset's run (claimed before its first picture) is refused
+    other = [a if a != "5" else "6" for a in args]
+    assert main(["generate", "--out", url, "--staging", str(tmp_path / "fresh"), *other]) == 2
+    assert "holds a dataset made with other parameters" in capsys.readouterr().err
+    assert fs.cat_file(f"{url}/index.parquet") == ours["index.parquet"]
     assert main(["generate", "--out", str(tmp_path / "plain"), "--staging", str(staging), *args]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "--staging is only for an --out URL" in err
@@ -337,15 +342,37 @@ def test_shard_stream_shuffles_by_seed_and_epoch_and_keeps_each_scene_once(local
     assert first != second and first != sorted(first)
 
 
+def test_shards_mix_the_groups_so_every_shard_holds_each(local, tmp_path):
+    write_shards(local, tmp_path / "s", per_shard=4)
+    manifest = json.loads((tmp_path / "s" / "shards.json").read_text())
+    for shard in manifest["shards"]:
+        assert {key.split("/")[0] for key in shard["counts"]} == set(GROUPS), shard
+    order = [r["group"] for _, r in iter_shards(tmp_path / "s", decode=False)]
+    assert all(a != b for a, b in zip(order, order[1:])) and len(order) == 12
+
+
 def test_shard_stream_interleaves_shards_so_batches_mix_the_groups(local, tmp_path):
     from teeter.training import ShardStream
 
-    write_shards(local, tmp_path / "s", per_shard=6)  # one group per shard, as at the default size
+    write_shards(local, tmp_path / "s", per_shard=6, mix_groups=False)  # one group per shard
     paths = shard_paths(tmp_path / "s")
     groups = [g for *_, g in ShardStream(paths, size=16, ids=True, shuffle=True, buffer=1, interleave=2)]
     assert len(groups) == 12 and all(a != b for a, b in zip(groups, groups[1:]))
     alone = [g for *_, g in ShardStream(paths, size=16, ids=True, shuffle=True, buffer=1, interleave=1)]
     assert sorted(alone) == sorted(groups) and sum(a != b for a, b in zip(alone, alone[1:])) == 1
+
+
+@pytest.mark.parametrize("workers", [0, 2])
+def test_an_epoch_from_shards_is_every_fit_scene_once_in_full_batches(local, tmp_path, workers):
+    torch = pytest.importorskip("torch")
+    from teeter.training import Dist, TrainConfig, _shard_feed
+
+    write_shards(local, tmp_path / "s", per_shard=2)
+    cfg = TrainConfig(data=str(tmp_path / "s"), out="", size=16, batch_size=4, val_fraction=0.2)
+    feed = _shard_feed(cfg.resolved(), Dist(), torch.device("cpu"))
+    sizes = [len(x) for x, _ in feed.batches(0)]
+    n = feed.counts["fit"]
+    assert sizes == [4] * (n // 4) + ([n % 4] if n % 4 else []) and feed.steps == len(sizes)
 
 
 def test_train_and_evaluate_from_shards(local, tmp_path):

@@ -401,6 +401,7 @@ def generate(
         remote = _Remote(str(out))
         _claim_staging(local, remote)
         remote.claim(config)
+        remote.put("work/config.json", (local / "work" / "config.json").read_bytes())
         _drop_missing(local, config, remote.pictures())
         put = remote.put
     else:
@@ -418,8 +419,8 @@ def generate(
     window = max(4, 4 * workers)
     started = time.time()
     try:
-        ledgers = {g: _read_ledger(local / "work" / f"{g}.jsonl") for g in config.groups}
-        done = sum(_wanted(r, config)[2] for r in ledgers.values())
+        ledger = {g: local / "work" / f"{g}.jsonl" for g in config.groups}
+        done = sum(_wanted(_read_ledger(path), config)[2] for path in ledger.values())
         bar = tqdm(
             total=len(config.groups) * config.per_group,
             initial=done,
@@ -428,7 +429,7 @@ def generate(
             disable=not progress,
         )
         for group in config.groups:
-            _generate_group(local, put, group, config, ledgers[group], executor, window, bar)
+            _generate_group(local, put, group, config, _read_ledger(ledger[group]), executor, window, bar)
         bar.close()
     finally:
         if own_pool is not None:
@@ -694,17 +695,41 @@ def read_file(data: str | Path, name: str) -> bytes:
         return f.read()
 
 
-def iter_index(data: str | Path, batch: int = 1000) -> Iterator[dict[str, Any]]:
+def iter_index(data: str | Path, batch: int = 1000, *, mix_groups: bool = False) -> Iterator[dict[str, Any]]:
     """The index rows one by one as plain Python values (lists, None), reading ``batch`` rows at
-    a time, so that a million-scene index is never all in memory."""
+    a time, so that a million-scene index is never all in memory.
+
+    ``mix_groups`` takes one row from each group in turn instead of one group after another
+    (reading each group's row group side by side; an index written as one row group, by
+    teeter before 0.1.1, is read whole for that).
+    """
     import pyarrow.parquet as pq
 
     f = _open(data, "index.parquet")
 
     def rows() -> Iterator[dict[str, Any]]:
         with f:
-            for part in pq.ParquetFile(f).iter_batches(batch_size=batch):
-                yield from part.to_pylist()
+            index = pq.ParquetFile(f)
+            if not mix_groups:
+                for part in index.iter_batches(batch_size=batch):
+                    yield from part.to_pylist()
+                return
+            if index.num_row_groups > 1:
+                groups = range(index.num_row_groups)
+                parts = [index.iter_batches(batch_size=batch, row_groups=[k]) for k in groups]
+                streams = [(r for part in it for r in part.to_pylist()) for it in parts]
+            else:
+                by_group: dict[str, list[dict[str, Any]]] = {}
+                for r in index.read().to_pylist():
+                    by_group.setdefault(r["group"], []).append(r)
+                streams = [iter(v) for v in by_group.values()]
+            while streams:
+                for stream in list(streams):
+                    row = next(stream, None)
+                    if row is None:
+                        streams.remove(stream)
+                    else:
+                        yield row
 
     return rows()
 

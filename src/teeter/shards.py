@@ -1,7 +1,7 @@
 """WebDataset-style tar shards of a dataset folder, so that a million scenes is not a million files.
 
-Each shard ``shard-000000.tar`` holds, per scene and in index order, the members
-``<scene_id>.png`` (the RGB picture), ``<scene_id>.json`` (the scene's index row: label, split,
+Each shard ``shard-000000.tar`` holds scenes of every group, one of each group in turn, as the
+members ``<scene_id>.png`` (the RGB picture), ``<scene_id>.json`` (the scene's index row: label, split,
 geometry and physics record) and, when the dataset has masks, ``<scene_id>.mask.png``. Members
 of one scene are adjacent and share the key before the first dot, as WebDataset expects, so the
 shards read with ``webdataset.WebDataset`` as well as with :func:`iter_shards` (plain tarfile).
@@ -75,10 +75,13 @@ def write_shards(
     per_shard: int = 1000,
     masks: bool = True,
     progress: bool = False,
+    mix_groups: bool = True,
 ) -> list[str]:
     """Write the scenes of dataset folder (or URL) ``data`` into tar shards of ``per_shard`` scenes in
     ``out`` (a folder or fsspec URL) and return the shard paths, in order.
 
+    Scenes go in one from each group in turn (``mix_groups``), so that every shard, and every
+    process's share of the shards, holds every group; ``mix_groups=False`` keeps index order.
     Each shard is written under a temporary name and renamed when complete, and the manifest
     comes last, so a reader that trusts ``shards.json`` never sees a half-written shard.
     """
@@ -86,7 +89,7 @@ def write_shards(
 
     if per_shard < 1:
         raise DatasetError(f"--per-shard must be at least 1 (got {per_shard})")
-    rows = iter_index(data)
+    rows = iter_index(data, mix_groups=mix_groups)
     card = load_card(data)
     fs, root = _fs(out)
     base = str(out).rstrip("/")

@@ -386,8 +386,8 @@ class ShardStream(IterableDataset):
 
     def _interleaved(self, paths: list[str]) -> Iterator[tuple[bytes, dict[str, Any]]]:
         """The kept scenes of ``paths``, read from ``interleave`` shards at once, one scene from
-        each in turn: shards are written in index order, one group after another, so this is
-        what mixes the groups in a batch (with the shuffle buffer after it)."""
+        each in turn, so that a batch mixes shards (with the shuffle buffer after it) even where
+        each shard holds one group."""
         queue = iter(paths)
         open_ = [self.records([p]) for p in islice(queue, self.interleave)]
         while open_:
@@ -700,11 +700,17 @@ def _shard_feed(cfg: TrainConfig, dist: Dist, device: torch.device) -> _Feed:
         raise TrainError(f"no training scenes in {cfg.data} for groups {cfg.train_groups}")
     if -fewest == 0:
         raise TrainError(
-            f"a process has no training scenes in its shards of {cfg.data}; write more, smaller shards "
-            "(teeter shards --per-shard N)"
+            f"a process has no training scenes in its shards of {cfg.data} (after --train-groups and "
+            "--val-fraction); write more, smaller shards (teeter shards --per-shard N) or use fewer processes"
         )
     stream = ShardStream(mine, part="fit", shuffle=True, buffer=cfg.shuffle_buffer, **kw)
-    loader = DataLoader(stream, batch_size=cfg.batch_size, num_workers=cfg.loader_workers)
+    # scenes, not batches, come from the loader's workers: batched here, a pass over this
+    # process's shards is exactly ceil(n_fit / batch) batches whatever --loader-workers is
+    loader = DataLoader(stream, batch_size=None, num_workers=cfg.loader_workers)
+
+    def batch(items: list[tuple[torch.Tensor, int]]) -> tuple[torch.Tensor, torch.Tensor]:
+        x = torch.stack([it[0] for it in items]).to(device)
+        return x, torch.tensor([1.0 - it[1] for it in items], device=device)
 
     def batches(epoch: int) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
         """``steps`` batches on every process: one with fewer scenes starts its epoch over, as
@@ -712,8 +718,16 @@ def _shard_feed(cfg: TrainConfig, dist: Dist, device: torch.device) -> _Feed:
         stream.set_epoch(epoch)
         made = 0
         while True:
-            for x, stable in loader:
-                yield x.to(device), (1.0 - stable.float()).to(device)
+            held: list[tuple[torch.Tensor, int]] = []
+            for item in loader:
+                held.append(item)
+                if len(held) == cfg.batch_size:
+                    yield batch(held)
+                    held, made = [], made + 1
+                    if made == steps:
+                        return
+            if held:
+                yield batch(held)
                 made += 1
                 if made == steps:
                     return
@@ -753,7 +767,7 @@ def _pool_batchnorm(model: nn.Module, n: int) -> None:
             tdist.all_reduce(moments)
             total = moments[0].clamp(min=1)
             mean.copy_(moments[1] / total)
-            var.copy_(moments[2] / total - mean * mean)
+            var.copy_((moments[2] / total - mean * mean).clamp(min=0))
 
 
 def train(
