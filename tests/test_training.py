@@ -159,8 +159,13 @@ def test_resume_continues_where_it_stopped(data: Path, tmp_path: Path) -> None:
     assert [h["epoch"] for h in first.history] == [0]
     with pytest.raises(TrainError, match="--resume"):
         train(cfg, progress=False)
-    with pytest.raises(TrainError, match="other settings"):
+    with pytest.raises(TrainError, match=r"other settings \(lr differ\)"):
         train(replace(cfg, lr=0.1), progress=False, resume=True)
+    # a checkpoint written before the shard settings existed still resumes
+    ckpt = torch.load(first.run / "last.pt", weights_only=False)
+    for key in ("loader_workers", "shuffle_buffer"):
+        del ckpt["config"][key]
+    torch.save(ckpt, first.run / "last.pt")
     rest = train(cfg, progress=False, resume=True)
     assert [h["epoch"] for h in rest.history] == [0, 1]
     a = torch.load(whole.run / "last.pt", weights_only=True)["model_state"]

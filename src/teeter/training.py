@@ -813,7 +813,8 @@ def train(
     if resume and last.exists():
         ckpt = torch.load(last, map_location="cpu", weights_only=False)
         if _comparable(ckpt["config"]) != _comparable(record):
-            diff = sorted(k for k in _comparable(record) if ckpt["config"].get(k) != record.get(k))
+            had = recorded_config(ckpt["config"])
+            diff = sorted(k for k in _comparable(record) if had.get(k) != record.get(k))
             raise TrainError(
                 f"{run} was trained with other settings ({', '.join(diff)} differ); use another --out"
             )
