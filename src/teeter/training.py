@@ -695,10 +695,10 @@ def _shard_feed(cfg: TrainConfig, dist: Dist, device: torch.device) -> _Feed:
         tdist.all_reduce(sums)
         tdist.all_reduce(most, op=tdist.ReduceOp.MAX)
         totals = torch.cat([sums, most])
-    n_all, n_val, steps, fewest = (int(v) for v in totals.tolist())
+    n_all, n_val, steps, minus_fewest = (int(v) for v in totals.tolist())
     if n_all == 0:
         raise TrainError(f"no training scenes in {cfg.data} for groups {cfg.train_groups}")
-    if -fewest == 0:
+    if minus_fewest == 0:
         raise TrainError(
             f"a process has no training scenes in its shards of {cfg.data} (after --train-groups and "
             "--val-fraction); write more, smaller shards (teeter shards --per-shard N) or use fewer processes"
