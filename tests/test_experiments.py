@@ -15,7 +15,7 @@ from teeter import paper
 from teeter.dataset import load_index
 from teeter.experiments import SETUPS, ExperimentConfig, Preset, reproduce, reuse_or_run
 from teeter.report import Table, latex_table
-from teeter.results import PAPER_SIZE_RUN, SHOWN, cell, grid_frame, headline, overview, tables
+from teeter.results import PAPER_SIZE_RUNS, SHOWN, cell, grid_frame, headline, overview, tables
 from teeter.scenes import GROUP_NAMES
 from teeter.scoring import metrics
 from teeter.training import TrainConfig, TrainError, train, train_and_evaluate
@@ -117,11 +117,14 @@ def test_the_overview_says_what_ran_the_headline_and_the_chance_level() -> None:
     blocks, lines = overview(results, what="A test.", card=card, train_per_group=10)
     text = "\n".join(str(b.text) if hasattr(b, "text") else str(b) for b in blocks)
     assert "Generalization experiment, mean over 2 groups | **85.0** |" in text
-    assert "| 20 | 75.0 | 84.9 (16 groups) | 85.4 |" in text  # n, constant, paper, paper-size run
+    assert "| 20 | 75.0 | 84.9 (16 groups) | 80.4 |" in text  # n, constant, paper, Run P (paper sampler)
     assert "Cross-group experiment, simple → complex | **80.0** |" in text
     assert "the `paper` sampler" in text and "natural stable rates" in text and "pitch 35 degrees" in text
     assert "chance is 50%" not in text and "so a constant judge scores 50%" not in text
-    assert "trained on 10 scenes per group" in text and "no target for it" in text
+    assert "trained on 10 scenes per group" in text and PAPER_SIZE_RUNS["paper"].source in text
+    calibrated = {**card, "parameters": {**card["parameters"], "sampler": "calibrated"}}
+    text = "\n".join(str(getattr(b, "text", b)) for b in overview(results, what="", card=calibrated)[0])
+    assert "| 84.9 (16 groups) | 85.4 |" in text and PAPER_SIZE_RUNS["calibrated"].source in text
     assert any(
         line.startswith("Generalization experiment, mean over 2 groups: 85.0% (95% CI") for line in lines
     )
@@ -139,12 +142,14 @@ def _camera() -> dict:
     return {"pitch": 35.0, "yaw": 0.0, "fov": 30.0, "framing": "auto", "span": 4.0}
 
 
-def test_the_paper_size_numbers_quoted_are_those_of_its_results_json() -> None:
-    run = json.loads((Path(__file__).resolve().parents[1] / PAPER_SIZE_RUN.source).read_text())
-    for name, keys in PAPER_SIZE_RUN.accuracy.items():
+@pytest.mark.parametrize("sampler", sorted(PAPER_SIZE_RUNS))
+def test_the_paper_size_numbers_quoted_are_those_of_its_results_json(sampler: str) -> None:
+    quoted = PAPER_SIZE_RUNS[sampler]
+    run = json.loads((Path(__file__).resolve().parents[1] / quoted.source).read_text())
+    for name, keys in quoted.accuracy.items():
         numbers = {k: a.mean for k, a in headline(SHOWN[name], run[name]).items()}
         assert numbers == pytest.approx(keys, abs=1e-9)
-    assert round(100 * PAPER_SIZE_RUN.accuracy["general"]["mean"], 1) == 85.4
+    assert sampler in quoted.description
 
 
 def test_grid_frame_puts_the_paper_beside_ours_with_the_difference() -> None:

@@ -121,19 +121,45 @@ class ReferenceRun:
     """{experiment: {headline key: accuracy}} as :func:`headline` computes them."""
 
 
-PAPER_SIZE_RUN = ReferenceRun(
-    description="teeter's paper-size CPU run: 16 x 1000 scenes, 500 training scenes per group, towernet "
-    "from scratch at 64 px, made with the calibrated, balanced sampler and the camera of that time "
-    "(pitch 12 degrees, fit to each tower)",
-    source="docs/results/paper-size-cpu.json",
-    accuracy={
-        "intra": {"mean": 0.761},
-        "cross": {"simple_to_complex": 0.700, "complex_to_simple": 0.543},
-        "general": {"mean": 0.85425},
-    },
-)
+PAPER_SIZE_RUNS: dict[str, ReferenceRun] = {
+    "paper": ReferenceRun(
+        description="teeter's paper-size CPU run of the paper's set-up (Run P): 16 x 1000 scenes, 500 "
+        "training scenes per group, the paper sampler at its natural stable rates, pitch-35 camera fit "
+        "to each tower, towernet from scratch at 64 px",
+        source="docs/results/paper-size-paper-sampler-cpu.json",
+        accuracy={
+            "intra": {"mean": 0.791625},
+            "cross": {"simple_to_complex": 0.67025, "complex_to_simple": 0.521},
+            "general": {"mean": 0.804125},
+        },
+    ),
+    "calibrated": ReferenceRun(
+        description="teeter's paper-size CPU run: 16 x 1000 scenes, 500 training scenes per group, made "
+        "with the calibrated, balanced sampler and the camera of that time (pitch 12 degrees, fit to "
+        "each tower), towernet from scratch at 64 px",
+        source="docs/results/paper-size-cpu.json",
+        accuracy={
+            "intra": {"mean": 0.761},
+            "cross": {"simple_to_complex": 0.700, "complex_to_simple": 0.543},
+            "general": {"mean": 0.85425},
+        },
+    ),
+}
+"""teeter's own paper-size runs, one per sampler: a report quotes the one made with its data's sampler."""
+
+
+def paper_size_run(card: dict[str, Any] | None) -> ReferenceRun:
+    """The paper-size run made with the same sampler as the data of ``card``: the paper sampler's
+    (today's default) without a card, the calibrated one for a card that predates named samplers."""
+    if card is None:
+        return PAPER_SIZE_RUNS["paper"]
+    return PAPER_SIZE_RUNS.get(
+        card.get("parameters", {}).get("sampler") or "calibrated", PAPER_SIZE_RUNS["paper"]
+    )
+
+
 PAPER_TRAIN_PER_GROUP = 500
-"""Training scenes per group in the paper and in :data:`PAPER_SIZE_RUN`."""
+"""Training scenes per group in the paper and in :data:`PAPER_SIZE_RUNS`."""
 LEARNING_CURVE = "docs/results.md#learning-curve-generalization-towernet-from-scratch-64-px-30-epochs"
 
 
@@ -424,9 +450,9 @@ def _setting(key: str) -> str:
     return key.replace("_to_", " → ").replace("_", " ")
 
 
-def headline_rows(results: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
+def headline_rows(results: dict[str, dict[str, Any]], ours: ReferenceRun) -> list[dict[str, Any]]:
     """One row per headline number (each grid's mean, each cross-group setting) with the constant
-    predictor, the paper and :data:`PAPER_SIZE_RUN` beside it."""
+    predictor, the paper and teeter's paper-size run ``ours`` beside it."""
     rows = []
     for name, res in results.items():
         shown = SHOWN[name]
@@ -444,7 +470,7 @@ def headline_rows(results: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
                     "agg": agg,
                     "paper": theirs,
                     "paper_note": theirs_note,
-                    "paper_size_run": PAPER_SIZE_RUN.accuracy.get(name, {}).get(key),
+                    "paper_size_run": ours.accuracy.get(name, {}).get(key),
                 }
             )
     return rows
@@ -499,7 +525,8 @@ def overview(
     """The opening of a report (blocks) and the same in a few terminal lines: what was run on
     which data, the headline numbers with their CIs beside a constant predictor, the paper and
     the paper-size run, and why a run with few training pictures per group scores lower."""
-    rows = headline_rows(results)
+    ours = paper_size_run(card)
+    rows = headline_rows(results, ours)
     data = describe_data(card)
     blocks: list[report.Block] = [Paragraph(f"**What was run.** {what} Data: {data} {made}".strip())]
     lines = [f"What: {what}", f"Data: {data}"] + ([made] if made else [])
@@ -511,14 +538,9 @@ def overview(
         "groups). CI: Wilson 95% interval of the accuracy over all those test scenes. The paper "
         "fine-tuned an ImageNet VGG on 500 training pictures per group at 800 px, with its own tower "
         "sampler and Panda3D's Bullet; the paper-size run is "
-        f"{PAPER_SIZE_RUN.description}; its results.json is {PAPER_SIZE_RUN.source}. A difference "
+        f"{ours.description}; its results.json is {ours.source}. A difference "
         "from either compares whole set-ups, not only models."
     )
-    sampler = (card or {}).get("parameters", {}).get("sampler")
-    if sampler and sampler != "calibrated":
-        compare += (
-            f" This run's data come from the `{sampler}` sampler, so the paper-size run is no target for it."
-        )
     blocks.append(Paragraph(compare))
     if train_per_group is not None and train_per_group < PAPER_TRAIN_PER_GROUP:
         width = _typical_half_width(results)
