@@ -556,7 +556,7 @@ def cmd_study_create(args: argparse.Namespace) -> int:
         args.db,
         command=command,
         progress=not args.json,
-        **given(args, "subjects", "per_group", "seed", "picture_size", "verify"),
+        **given(args, "subjects", "per_group", "seed", "picture_size", "ask_first_block", "verify"),
     )
     with contextlib.closing(connect(args.db)) as con:
         meta = study_meta(con)
@@ -574,12 +574,20 @@ def cmd_study_create(args: argparse.Namespace) -> int:
     else:
         print(
             f"study {args.db}: {len(subjects)} links, {meta['per_group']} images per group, "
-            f"{meta['picture_size']} px pictures in {pictures_folder(args.db)}; "
+            f"{meta['picture_size']} px pictures in {pictures_folder(args.db)}"
+            f"{_asks(meta)}; "
             f"serve it with: teeter study serve --db {args.db}"
         )
         for s in subjects:
             print(f"subject {s.id}: {base + s.url_path if base else s.url_path}")
     return 0
+
+
+def _asks(meta: dict[str, Any]) -> str:
+    if not meta.get("ask_first_block"):
+        return ""
+    after = " or ".join(map(str, meta["first_block_ratings"]))
+    return f" (asks which block falls first after a rating of {after})"
 
 
 def _base_url(text: str | None) -> str:
@@ -995,6 +1003,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=cs("picture_size"),
         help="side of the pictures participants see, px, rendered from the stored geometry "
         "(copied when the dataset has that size; default %(default)s)",
+    )
+    sc.add_argument(
+        "--ask-first-block",
+        action="store_true",
+        default=cs("ask_first_block"),
+        help="after a rating of 1 or 2 also ask 'click the block you think will fall first' on the "
+        "picture (off by default; needs a dataset index with first_exceeded)",
     )
     _add_verify_flag(sc, cs("verify"))
     sc.add_argument("--base-url", default=None, help="the server's public address: print full links")

@@ -195,3 +195,45 @@ def _has_columns(p: Path) -> bool:
     except Exception:  # noqa: BLE001
         return False
     return "scene_id" in cols and bool({"p_fall", "falls"} & set(cols))
+
+
+# --- which block falls first -------------------------------------------------------------------
+
+
+def first_blocks(first_exceeded: Sequence[float | None]) -> list[int]:
+    """The block(s) to move first: those whose time of first exceeding tau (``first_exceeded``,
+    per block, None or NaN for a block that never did, as the dataset index stores it) is the
+    earliest. Several when they crossed tau at the same checked time (any of them counts as
+    right); empty for a tower in which no block moved."""
+    times = [None if t is None or math.isnan(float(t)) else float(t) for t in first_exceeded]
+    seen = [t for t in times if t is not None]
+    return [k for k, t in enumerate(times) if seen and t == min(seen)]
+
+
+def top_block(scene: Any) -> int:
+    """The "top block falls" baseline: the block whose highest corner is highest (ties: the lower
+    index), for a :class:`teeter.scenes.Scene`."""
+    tops = [float(b.corners()[:, 2].max()) for b in scene.blocks]
+    return int(np.argmax(tops))
+
+
+def first_block_accuracy(
+    predicted_block: Sequence[int | None], first_blocks: Sequence[Sequence[int]]
+) -> dict[str, Any]:
+    """How often ``predicted_block`` (one block index per item, None or -1 for no block) is one of
+    the item's ``first_blocks`` (:func:`first_blocks`): ``{"n", "correct", "accuracy", "ci95"}``
+    with the Wilson 95% interval. Items without a first block (a tower that stands) cannot be
+    scored and are refused."""
+    if len(predicted_block) != len(first_blocks):
+        raise ScoringError(
+            f"{len(predicted_block)} predicted blocks for {len(first_blocks)} items; give one per item"
+        )
+    if any(len(f) == 0 for f in first_blocks):
+        raise ScoringError("an item has no first block (a tower that stands); score unstable towers only")
+    correct = sum(
+        p is not None and int(p) >= 0 and int(p) in set(f)
+        for p, f in zip(predicted_block, first_blocks, strict=True)
+    )
+    n = len(first_blocks)
+    lo, hi = wilson(correct, n)
+    return {"n": n, "correct": int(correct), "accuracy": correct / n if n else None, "ci95": [lo, hi]}

@@ -12,7 +12,16 @@ from typing import Any
 
 from .errors import AnswerRejected, StudyError
 from .ratings import RATINGS
-from .store import connect, image_path, progress, record_answer, study_pictures, subjects_of
+from .store import (
+    Click,
+    connect,
+    image_path,
+    progress,
+    record_answer,
+    study_meta,
+    study_pictures,
+    subjects_of,
+)
 
 CSP = "default-src 'none'; img-src 'self'; style-src 'self'; script-src 'self'; form-action 'self'"
 
@@ -39,6 +48,10 @@ def create_app(db: str | Path, data: str | Path | None = None, *, max_body: int 
     with closing(connect(db)) as con:
         journal = con.execute("PRAGMA journal_mode").fetchone()[0]
         pictures = study_pictures(con, db, data)
+        meta = study_meta(con)
+    first_block = (
+        " ".join(map(str, meta.get("first_block_ratings", []))) if meta.get("ask_first_block") else ""
+    )
     if journal != "wal":
         raise StudyError(f"{db} is not in WAL mode ({journal}); was it made by teeter study create?")
     if not pictures.root.is_dir():
@@ -129,6 +142,7 @@ def create_app(db: str | Path, data: str | Path | None = None, *, max_body: int 
             scene_id=p.scene_id,
             image_url=f"/s/{token}/image/{p.scene_id}",
             answer_url=f"/s/{token}/answer",
+            first_block=first_block,
         )
 
     @app.post("/s/<token>/answer")
@@ -139,8 +153,9 @@ def create_app(db: str | Path, data: str | Path | None = None, *, max_body: int 
             if request.content_length is None and "Transfer-Encoding" in request.headers:
                 abort(411)
             form = request.form
+            click = Click(form.get("click_x"), form.get("click_y"), form.get("click_ms"))
             record_answer(
-                con, token, form.get("scene_id"), form.get("rating"), form.get("response_ms"), pictures
+                con, token, form.get("scene_id"), form.get("rating"), form.get("response_ms"), pictures, click
             )
         return redirect(f"/s/{token}/rate", 303)
 

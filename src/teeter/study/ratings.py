@@ -31,6 +31,10 @@ RATING_CUTS = (0.1, 0.35, 0.65, 0.9)
 """p_fall cut points of the 1-5 scale: p_fall >= 0.9 -> 1, [0.65, 0.9) -> 2, (0.35, 0.65) -> 3,
 (0.1, 0.35] -> 4, <= 0.1 -> 5 (symmetric about 0.5)."""
 MODEL_PREFIX = "model:"
+FIRST_BLOCK_RATINGS = (1, 2)
+"""The ratings after which a study with the first-block question asks "click the block you think
+will fall first": the answers that say a block will move. After a 3 the person has said they cannot
+tell and after a 4-5 that nothing moves, so a click there would be a guess the rating contradicts."""
 
 
 def rating_from_p_fall(p_fall: float, cuts: Sequence[float] = RATING_CUTS) -> int:

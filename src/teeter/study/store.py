@@ -3,11 +3,14 @@
 It holds the scenes shown (with their labels, which only the researcher's commands read), one
 private token per subject, each subject's fixed order of scenes, the answers (subject, scene,
 rating 1..5, response time in ms and a UTC timestamp, written the moment a participant gives
-them) and, apart from the subjects, the answers of model raters.
+them; in a study that asks which block falls first, also the pixel clicked and the block under
+it), each scene's block-id mask and first block to move (for that question) and, apart from the
+subjects, the answers of model raters.
 """
 
 from __future__ import annotations
 
+import io
 import json
 import re
 import secrets
@@ -29,7 +32,7 @@ from .. import __version__
 from ..files import atomic_path
 from ..scenes import GROUP_NAMES
 from .errors import AnswerRejected, StudyError
-from .ratings import MODEL_PREFIX, rating_from_p_fall
+from .ratings import FIRST_BLOCK_RATINGS, MODEL_PREFIX, rating_from_p_fall
 
 _SCHEMA = """
 CREATE TABLE study (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -48,10 +51,21 @@ CREATE TABLE answers (
     rating INTEGER NOT NULL CHECK (rating BETWEEN 1 AND 5),
     response_ms INTEGER CHECK (response_ms IS NULL OR response_ms >= 0),
     answered_at TEXT NOT NULL,
+    click_x INTEGER CHECK (click_x IS NULL OR click_x >= 0),
+    click_y INTEGER CHECK (click_y IS NULL OR click_y >= 0),
+    click_block INTEGER CHECK (click_block IS NULL OR click_block >= -1),
+    click_ms INTEGER CHECK (click_ms IS NULL OR click_ms >= 0),
     PRIMARY KEY (subject_id, scene_id),
     FOREIGN KEY (subject_id, scene_id) REFERENCES assignments(subject_id, scene_id)
 );
+CREATE TABLE scene_blocks (
+    scene_id TEXT PRIMARY KEY REFERENCES scenes(scene_id), mask BLOB NOT NULL,
+    first_blocks TEXT NOT NULL, top_block INTEGER NOT NULL
+);
 """
+CLICK_COLUMNS = ("click_x", "click_y", "click_block", "click_ms")
+"""The first-block question's columns of ``answers``; a study file made before it has none of them
+(and no ``scene_blocks``), never asks the question and is read with these empty."""
 _MODEL_SCHEMA = """
 CREATE TABLE IF NOT EXISTS model_ratings (
     rater TEXT NOT NULL CHECK (rater LIKE 'model:%'),
@@ -179,6 +193,7 @@ def create_study(
     per_group: int | None = None,
     seed: int = 0,
     picture_size: int = PICTURE_SIZE,
+    ask_first_block: bool = False,
     progress: bool = False,
     command: str | None = None,
     verify: str = "fast",
@@ -189,8 +204,12 @@ def create_study(
     pictures of the chosen scenes go into :func:`pictures_folder` at ``picture_size`` px: copied
     when the dataset was made at that size, otherwise rendered again from the geometry in the
     index (with the dataset's camera), so nobody sees a small picture
-    scaled up. The scene orders follow from the seed; the tokens come from :mod:`secrets` and
-    cannot be guessed (nor reproduced). The dataset is checked against its checksums first
+    scaled up. ``ask_first_block`` adds the question "click the block you think will fall first"
+    after a rating of :data:`~teeter.study.ratings.FIRST_BLOCK_RATINGS`: each scene's block-id mask
+    is rendered at ``picture_size`` with the same camera and kept in the study file (so a click's
+    pixel names a block), beside the block(s) that moved first by the index's ``first_exceeded`` and
+    the top block (the baseline). The scene orders follow from the seed; the tokens come from
+    :mod:`secrets` and cannot be guessed (nor reproduced). The dataset is checked against its checksums first
     (``verify`` "fast" or "full", :func:`teeter.verify.require_verified`), so a missing or changed
     picture is named before anything is made. Nothing is written before every check has passed, the study
     file is written under a temporary name and moved into place, and a failed create leaves neither
@@ -221,6 +240,11 @@ def create_study(
     orders = sample_assignments(test, subjects, per_group, seed)
     used = sorted({s for order in orders for s in order})
     rows = test.set_index("scene_id").loc[used]
+    if ask_first_block and "first_exceeded" not in rows.columns:
+        raise StudyError(
+            f"{root}'s index has no per-block first_exceeded column, which the first-block question is "
+            "scored by; make the dataset again with this teeter's generate, or leave out `ask_first_block`"
+        )
     card = load_card(root)
     params = card.get("parameters", {})
     render_kw = _render_options(params)
@@ -239,15 +263,24 @@ def create_study(
         "picture_size": picture_size,
         "pictures_made": "copied" if params.get("size") == picture_size else "rendered",
         "camera": params.get("camera"),
+        "ask_first_block": bool(ask_first_block),
+        "first_block_ratings": list(FIRST_BLOCK_RATINGS) if ask_first_block else [],
         "command": command or command_line(),
         "python": sys.version.split()[0],
     }
     tokens = [secrets.token_urlsafe(18) for _ in orders]
     try:
-        _write_pictures(
-            root, rows, pictures, picture_size, meta["pictures_made"] == "copied", render_kw, progress
+        masks = _write_pictures(
+            root,
+            rows,
+            pictures,
+            picture_size,
+            meta["pictures_made"] == "copied",
+            render_kw,
+            progress,
+            masks=ask_first_block,
         )
-        _write_db(db, meta, rows, tokens, orders)
+        _write_db(db, meta, rows, tokens, orders, masks)
     except BaseException as e:
         shutil.rmtree(pictures, ignore_errors=True)
         if isinstance(e, OSError):
@@ -274,8 +307,11 @@ def _write_pictures(
     copy: bool,
     render_kw: dict[str, Any],
     progress: bool,
-) -> None:
-    """One ``<scene_id>.png`` per scene of ``rows`` in the new folder ``out``."""
+    masks: bool = False,
+) -> dict[str, bytes]:
+    """One ``<scene_id>.png`` per scene of ``rows`` in the new folder ``out``; with ``masks``, each
+    scene's block-id mask PNG (:meth:`teeter.rendering.Rendering.mask_png`) of the same rendering
+    (rendered for the mask alone where the picture is copied), by scene id."""
     from tqdm.auto import tqdm
 
     from ..files import atomic_write
@@ -284,16 +320,25 @@ def _write_pictures(
 
     out.mkdir(parents=True)
     desc = "copy pictures" if copy else f"render pictures at {size} px"
+    made: dict[str, bytes] = {}
     for sid, r in tqdm(rows.iterrows(), total=len(rows), desc=desc, unit="picture", disable=not progress):
-        if copy:
-            png = (root / r["image"]).read_bytes()
-        else:
-            png = render(scene_from_dict(json.loads(r["scene"]), check=False), size, **render_kw).png()
+        drawn = None
+        if masks or not copy:
+            drawn = render(scene_from_dict(json.loads(r["scene"]), check=False), size, **render_kw)
+        png = (root / r["image"]).read_bytes() if copy or drawn is None else drawn.png()
         atomic_write(out / f"{sid}.png", png)
+        if masks and drawn is not None:
+            made[str(sid)] = drawn.mask_png()
+    return made
 
 
 def _write_db(
-    db: Path, meta: dict[str, Any], rows: pd.DataFrame, tokens: list[str], orders: list[list[str]]
+    db: Path,
+    meta: dict[str, Any],
+    rows: pd.DataFrame,
+    tokens: list[str],
+    orders: list[list[str]],
+    masks: dict[str, bytes],
 ) -> None:
     with atomic_path(db) as tmp, _sidecars(tmp):
         with closing(sqlite3.connect(tmp, isolation_level=None)) as con:
@@ -317,12 +362,25 @@ def _write_db(
                     for sid, r in rows.iterrows()
                 ],
             )
+            con.executemany(
+                "INSERT INTO scene_blocks VALUES (?, ?, ?, ?)",
+                [(sid, mask, *_first_and_top(rows.loc[sid])) for sid, mask in masks.items()],
+            )
             for i, (token, order) in enumerate(zip(tokens, orders, strict=True), start=1):
                 con.execute("INSERT INTO subjects VALUES (?, ?)", (i, token))
                 con.executemany(
                     "INSERT INTO assignments VALUES (?, ?, ?)", [(i, k, s) for k, s in enumerate(order)]
                 )
             con.execute("COMMIT")
+
+
+def _first_and_top(row: pd.Series) -> tuple[str, int]:
+    """A scene's first block(s) to move (JSON list, empty when it stands) and its top block."""
+    from ..scenes import scene_from_dict
+    from ..scoring import first_blocks, top_block
+
+    first = first_blocks(list(row["first_exceeded"]) if row["first_exceeded"] is not None else [])
+    return json.dumps(first), top_block(scene_from_dict(json.loads(row["scene"]), check=False))
 
 
 @contextmanager
@@ -425,13 +483,61 @@ def _parse_rating(value: Any) -> int:
 _WHOLE = re.compile(r"[0-9]{1,10}")
 
 
-def _parse_ms(value: Any) -> int | None:
+def _parse_ms(value: Any, name: str = "response_ms") -> int | None:
     text = str(value).strip() if value is not None else ""
     if text == "":
         return None
     if not _WHOLE.fullmatch(text):
-        raise AnswerRejected(400, f"response_ms must be a whole number of milliseconds, got {text!r}")
+        raise AnswerRejected(400, f"{name} must be a whole number of milliseconds, got {text!r}")
     return int(text)
+
+
+@dataclass(frozen=True)
+class Click:
+    """Where a participant clicked on the picture for "the block you think will fall first": the
+    pixel (``x`` right, ``y`` down from the top-left corner, in the picture's own pixels) and the
+    time from the rating to the click."""
+
+    x: Any
+    y: Any
+    ms: Any = None
+
+    def given(self) -> bool:
+        return any(str(v).strip() for v in (self.x, self.y) if v is not None)
+
+
+def _click_block(
+    con: sqlite3.Connection, scene: str, rating: int, click: Click
+) -> tuple[int, int, int, int | None]:
+    """(x, y, block under the pixel or -1 for none, ms) of a click, checked against the study's
+    question and the scene's block-id mask; :class:`AnswerRejected` (400) when it cannot be stored."""
+    from PIL import Image
+
+    meta = study_meta(con)
+    if not meta.get("ask_first_block"):
+        raise AnswerRejected(400, "this study does not ask which block falls first; send no click_x, click_y")
+    asked = meta.get("first_block_ratings", list(FIRST_BLOCK_RATINGS))
+    if rating not in asked:
+        raise AnswerRejected(
+            400,
+            f"the first block is asked only after a rating of {' or '.join(map(str, asked))}, got {rating}",
+        )
+    row = con.execute("SELECT mask FROM scene_blocks WHERE scene_id = ?", (scene,)).fetchone()
+    if row is None:
+        raise AnswerRejected(404, "this scene has no block mask, so a click on it cannot be stored")
+    mask = np.asarray(Image.open(io.BytesIO(row["mask"])))
+    h, w = mask.shape
+    xy = []
+    for name, value, n in (("click_x", click.x, w), ("click_y", click.y, h)):
+        text = str(value).strip() if value is not None else ""
+        if not _WHOLE.fullmatch(text) or int(text) >= n:
+            raise AnswerRejected(
+                400,
+                f"{name} must be a whole pixel number from 0 to {n - 1} (inside the picture), got {text!r}",
+            )
+        xy.append(int(text))
+    x, y = xy
+    return x, y, int(mask[y, x]) - 1, _parse_ms(click.ms, "click_ms")
 
 
 def record_answer(
@@ -441,12 +547,15 @@ def record_answer(
     rating: Any,
     response_ms: Any = None,
     pictures: Pictures | None = None,
+    click: Click | None = None,
 ) -> Progress:
     """Store one answer in its own transaction, or raise :class:`AnswerRejected` and store nothing.
 
     Only the subject's next unanswered scene can be answered, once: an unknown or unassigned
     scene is 404, as is one whose picture is not among ``pictures`` (so never seen), a repeated
-    or out-of-order answer 409, a bad rating or time 400."""
+    or out-of-order answer 409, a bad rating or time 400. A ``click`` (the first-block question)
+    is stored with the block under its pixel; it is 400 in a study that does not ask, after a
+    rating the question does not follow, or outside the picture. No click (skipped) is fine."""
     with _write(con):
         before = progress(con, token)
         value = _parse_rating(rating)
@@ -466,9 +575,19 @@ def record_answer(
             raise AnswerRejected(409, "this is not the image you are on; reload the page to continue")
         if pictures is not None and pictures.path(scene) is None:
             raise AnswerRejected(404, "the picture of this scene is missing, so its answer is not stored")
-        con.execute(
-            "INSERT INTO answers VALUES (?, ?, ?, ?, ?)", (before.subject_id, scene, value, ms, _now())
-        )
+        row = (before.subject_id, scene, value, ms, _now())
+        if click is not None and click.given():
+            con.execute(
+                "INSERT INTO answers (subject_id, scene_id, rating, response_ms, answered_at,"
+                f" {', '.join(CLICK_COLUMNS)}) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                (*row, *_click_block(con, scene, value, click)),
+            )
+        else:
+            con.execute(
+                "INSERT INTO answers (subject_id, scene_id, rating, response_ms, answered_at)"
+                " VALUES (?, ?, ?, ?, ?)",
+                row,
+            )
     return progress(con, token)
 
 
@@ -587,9 +706,7 @@ def model_ratings_frame(db: str | Path) -> pd.DataFrame:
     without any (also one made before model raters existed)."""
     cols = ["rater", "scene_id", "rating", "p_fall", "group", "stable"]
     with closing(connect(db)) as con:
-        if not con.execute(
-            "SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'model_ratings'"
-        ).fetchone():
+        if not _has_table(con, "model_ratings"):
             return pd.DataFrame(columns=cols)
         rows = con.execute(
             "SELECT m.rater, m.scene_id, m.rating, m.p_fall, s.grp AS 'group', s.stable FROM model_ratings m"
@@ -616,21 +733,42 @@ EXPORT_COLUMNS = [
     "response_ms",
     "answered_at",
     "image",
+    *CLICK_COLUMNS,
+    "first_blocks",
+    "top_block",
 ]
+"""The export's columns. The last six belong to the first-block question: the pixel clicked, the
+block under it (-1: the background or ground) and the time from rating to click, empty where no
+click was given; the block(s) that moved first (JSON list, ``[]`` for a tower that stands) and the
+top block, empty in a study that does not ask."""
+
+
+def _has_table(con: sqlite3.Connection, name: str) -> bool:
+    return bool(
+        con.execute("SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = ?", (name,)).fetchone()
+    )
 
 
 def ratings_frame(db: str | Path) -> pd.DataFrame:
-    """Every answer given so far, one row each, with the scene's parameters and label."""
+    """Every answer given so far, one row each, with the scene's parameters and label (and, for
+    the first-block question, the click and the scene's first and top blocks)."""
     with closing(connect(db)) as con:
+        have = {r["name"] for r in con.execute("PRAGMA table_info(answers)")}
+        clicks = ", ".join(f"r.{c}" if c in have else f"NULL AS {c}" for c in CLICK_COLUMNS)
+        blocks = _has_table(con, "scene_blocks")
         rows = con.execute(
             "SELECT r.subject_id AS subject, a.position, r.scene_id, s.grp AS 'group', s.n_blocks, s.depth,"
-            " s.sizes, s.stable, s.height, r.rating, r.response_ms, r.answered_at, s.image"
-            " FROM answers r JOIN assignments a ON a.subject_id = r.subject_id AND a.scene_id = r.scene_id"
-            " JOIN scenes s ON s.scene_id = r.scene_id ORDER BY r.subject_id, a.position"
+            f" s.sizes, s.stable, s.height, r.rating, r.response_ms, r.answered_at, s.image, {clicks},"
+            + (" b.first_blocks, b.top_block" if blocks else " NULL AS first_blocks, NULL AS top_block")
+            + " FROM answers r JOIN assignments a ON a.subject_id = r.subject_id AND a.scene_id = r.scene_id"
+            " JOIN scenes s ON s.scene_id = r.scene_id"
+            + (" LEFT JOIN scene_blocks b ON b.scene_id = r.scene_id" if blocks else "")
+            + " ORDER BY r.subject_id, a.position"
         ).fetchall()
     df = pd.DataFrame([dict(r) for r in rows], columns=EXPORT_COLUMNS)
     df["stable"] = df["stable"].astype(bool)
-    df["response_ms"] = df["response_ms"].astype("Int64")
+    for col in ("response_ms", *CLICK_COLUMNS, "top_block"):
+        df[col] = df[col].astype("Int64")
     return df
 
 
