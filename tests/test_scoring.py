@@ -9,13 +9,17 @@ import pandas as pd
 import pytest
 
 from teeter.errors import TeeterError
+from teeter.scenes import Block, Scene
 from teeter.scoring import (
     ScoringError,
+    first_block_accuracy,
+    first_blocks,
     load_scores,
     metrics,
     read_predictions,
     roc_auc,
     score_predictions,
+    top_block,
     wilson,
 )
 
@@ -145,3 +149,26 @@ def test_score_refuses_unknown_and_missing_scenes_in_one_line(data, tmp_path, ca
         frame.to_csv(file, index=False)
         assert _score(file, data, out) == 2 and message in capsys.readouterr().err
     assert not out.exists()  # nothing written
+
+
+def test_first_block_to_move_ties_and_accuracy() -> None:
+    assert first_blocks([math.nan, 0.27, 0.17, 0.14]) == [3]
+    assert first_blocks([None, 0.1, 0.1, 0.3]) == [1, 2], "blocks crossing at the same time all count"
+    assert first_blocks([math.nan, None]) == [] and first_blocks([]) == []
+    # items: first blocks [3], [1, 2], [0], [2]; picks 3 (right), 2 (right, a tie), -1 (background), None
+    got = first_block_accuracy([3, 2, -1, None], [[3], [1, 2], [0], [2]])
+    assert (got["n"], got["correct"], got["accuracy"]) == (4, 2, 0.5)
+    assert got["ci95"] == list(wilson(2, 4))
+    assert first_block_accuracy([1], [[0]])["accuracy"] == 0.0
+    with pytest.raises(ScoringError, match="3 predicted blocks for 2 items"):
+        first_block_accuracy([0, 1, 2], [[0], [1]])
+    with pytest.raises(ScoringError, match="no first block"):
+        first_block_accuracy([0], [[]])
+
+
+def test_top_block_is_the_highest_corner_not_the_last_block() -> None:
+    post = Block((0.2, 0.2, 0.6), (0.0, 0.0, 0.3))
+    lying = Block((0.6, 0.2, 0.2), (0.0, 0.0, 0.7))  # across the post's top, reaches z = 0.8
+    tilted = Block((0.2, 0.2, 0.6), (0.5, 0.0, 0.3), (0.0, 0.3826834, 0.0, 0.9238795))  # 45 degrees, lower
+    assert top_block(Scene([post, lying, tilted])) == 1
+    assert top_block(Scene([lying, post])) == 0

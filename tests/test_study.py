@@ -16,6 +16,7 @@ import threading
 from contextlib import closing
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 from PIL import Image
@@ -25,9 +26,11 @@ from conftest import Server, order, study_data
 from teeter import cli
 from teeter.dataset import get_scene, load_index
 from teeter.rendering import render
-from teeter.scoring import read_predictions
+from teeter.scoring import read_predictions, wilson
 from teeter.study import (
+    EXPORT_COLUMNS,
     AnswerRejected,
+    Click,
     analyze,
     connect,
     create_study,
@@ -998,3 +1001,194 @@ def test_a_real_ipe_baseline_answers_the_study(rated, data: Path, tmp_path: Path
     r = s["model_raters"]["model:ipe(sigma=0)"]
     assert [x["accuracy"] for x in r["per_group"]] == [100.0, 100.0] and r["images"] == 8
     assert r["histogram"][1:4] == [0, 0, 0] and r["histogram"][0] == r["histogram"][4] == 4
+
+
+# --- the first-block question --------------------------------------------------------------------------
+
+
+def stored_mask(db: Path, scene_id: str) -> np.ndarray:
+    """The block-id mask kept in the study for a scene: 0 nothing, k + 1 block k."""
+    with sqlite3.connect(db) as c:
+        (png,) = c.execute("SELECT mask FROM scene_blocks WHERE scene_id = ?", (scene_id,)).fetchone()
+    return np.asarray(Image.open(io.BytesIO(png)))
+
+
+def pixel_of(mask: np.ndarray, value: int) -> tuple[int, int]:
+    """(x, y) of a pixel with ``value`` in ``mask``."""
+    ys, xs = np.nonzero(mask == value)
+    return int(xs[len(xs) // 2]), int(ys[len(ys) // 2])
+
+
+@pytest.fixture
+def asking(data: Path, tmp_path: Path, capsys) -> tuple[Path, list]:
+    """A study with the first-block question: 1 subject, all 8 test scenes, 64 px (copied pictures)."""
+    db = tmp_path / "asks.sqlite"
+    args = ["study", "create", "--data", str(data), "--db", str(db), "--subjects", "1", "--per-group", "4",
+            "--seed", "1", "--picture-size", "64", "--ask-first-block"]  # fmt: skip
+    assert cli.main(args) == 0
+    assert "asks which block falls first after a rating of 1 or 2" in capsys.readouterr().out
+    with sqlite3.connect(db) as c:
+        subjects = c.execute("SELECT id, token FROM subjects").fetchall()
+    return db, subjects
+
+
+def test_first_block_question_keeps_masks_and_truth_and_stores_clicks(
+    asking, data: Path, tmp_path: Path
+) -> None:
+    db, [(sid_, token)] = asking
+    with closing(connect(db)) as con:
+        meta = study_meta(con)
+    assert (meta["ask_first_block"], meta["first_block_ratings"], meta["pictures_made"]) == (
+        True,
+        [1, 2],
+        "copied",
+    )
+    idx = load_index(data).set_index("scene_id")
+    scenes = order(db, sid_)
+    for s in scenes:
+        drawn = render(get_scene(data, s), 64)
+        assert (stored_mask(db, s) == drawn.mask + 1).all(), "the mask must be the picture's own"
+        assert (pictures_folder(db) / f"{s}.png").read_bytes() == (data / idx.loc[s, "image"]).read_bytes()
+    with sqlite3.connect(db) as c:
+        truth = {
+            r[0]: (json.loads(r[1]), r[2])
+            for r in c.execute("SELECT scene_id, first_blocks, top_block FROM scene_blocks")
+        }
+    for s in scenes:
+        times = [None if math.isnan(t) else t for t in idx.loc[s, "first_exceeded"]]
+        moved = [t for t in times if t is not None]
+        want = [k for k, t in enumerate(times) if moved and t == min(moved)]
+        assert truth[s][0] == want and (want == []) == bool(idx.loc[s, "stable"])
+    con = connect(db)
+    a, b, c_, d = scenes[:4]
+    block = int(stored_mask(db, a).max())  # some block seen in the picture, id + 1
+    x, y = pixel_of(stored_mask(db, a), block)
+    record_answer(con, token, a, 1, 900, click=Click(str(x), str(y), "1500"))
+    bx, by = pixel_of(stored_mask(db, b), 0)
+    record_answer(con, token, b, 2, 800, click=Click(bx, by))  # the background
+    record_answer(con, token, c_, 1, 700, click=Click("", ""))  # skipped
+    record_answer(con, token, d, 4, 600)  # not asked
+    con.close()
+    with sqlite3.connect(db) as c:
+        rows = {
+            r[0]: r[1:]
+            for r in c.execute("SELECT scene_id, click_x, click_y, click_block, click_ms FROM answers")
+        }
+    assert rows == {a: (x, y, block - 1, 1500), b: (bx, by, -1, None), c_: (None,) * 4, d: (None,) * 4}
+    out = tmp_path / "export.csv"
+    assert cli.main(["study", "export", "--db", str(db), "--out", str(out)]) == 0
+    df = pd.read_csv(out, dtype={"click_block": "Int64", "click_x": "Int64"}).set_index("scene_id")
+    assert (df.loc[a, "click_block"], df.loc[a, "click_x"], df.loc[b, "click_block"]) == (block - 1, x, -1)
+    assert df.loc[[c_, d], "click_block"].isna().all()
+    assert json.loads(df.loc[a, "first_blocks"]) == truth[a][0] and df.loc[a, "top_block"] == truth[a][1]
+    assert list(pd.read_csv(out, nrows=0).columns) == EXPORT_COLUMNS
+
+
+def test_first_block_bad_clicks_get_400_and_store_nothing(asking, data: Path, tmp_path: Path) -> None:
+    db, [(sid_, token)] = asking
+    first = order(db, sid_)[0]
+    ok = {"scene_id": first, "rating": "1", "response_ms": "5"}
+    srv = Server(db)
+    try:
+        for extra, message in [
+            ({"click_x": "64", "click_y": "3"}, b"click_x must be a whole pixel number from 0 to 63"),
+            ({"click_x": "3", "click_y": "-1"}, b"click_y must be a whole pixel number"),
+            ({"click_x": "3"}, b"click_y must be"),
+            ({"click_x": "1.5", "click_y": "3"}, b"click_x must be"),
+            ({"click_x": "3", "click_y": "3", "click_ms": "soon"}, b"click_ms must be a whole number"),
+            ({"click_x": "3", "click_y": "3", "rating": "4"}, b"only after a rating of 1 or 2, got 4"),
+        ]:
+            code, body = srv.request("POST", f"/s/{token}/answer", {**ok, **extra})
+            assert code == 400 and message in body, (extra, code, body)
+            assert answers(db) == []
+        assert srv.request("POST", f"/s/{token}/answer", {**ok, "click_x": "0", "click_y": "63"})[0] == 303
+        assert [r[5:8] for r in answers(db)] == [(0, 63, int(stored_mask(db, first)[63, 0]) - 1)]
+    finally:
+        srv.stop()
+    db2 = tmp_path / "plain.sqlite"  # a study without the question
+    (s,) = create_study(data, db2, subjects=1, per_group=1, picture_size=64)
+    srv = Server(db2)
+    try:
+        body = {"scene_id": order(db2, 1)[0], "rating": "1", "click_x": "3", "click_y": "3"}
+        code, text = srv.request("POST", f"/s/{s.token}/answer", body)
+        assert code == 400 and b"does not ask which block falls first" in text
+        assert answers(db2) == []
+        assert b"data-first-block" not in srv.request("GET", f"/s/{s.token}/rate")[1]
+    finally:
+        srv.stop()
+
+
+def test_a_study_file_from_before_the_question_still_opens(data: Path, tmp_path: Path) -> None:
+    db = tmp_path / "old.sqlite"
+    (s,) = create_study(data, db, subjects=1, per_group=1, picture_size=64)
+    with sqlite3.connect(db) as c:  # the schema before the first-block question
+        for col in ("click_x", "click_y", "click_block", "click_ms"):
+            c.execute(f"ALTER TABLE answers DROP COLUMN {col}")
+        c.execute("DROP TABLE scene_blocks")
+    scenes = order(db, 1)
+    srv = Server(db)
+    try:
+        code, _ = srv.request("POST", f"/s/{s.token}/answer", {"scene_id": scenes[0], "rating": "2"})
+        assert code == 303
+        bad = {"scene_id": scenes[1], "rating": "2", "click_x": "1", "click_y": "1"}
+        assert srv.request("POST", f"/s/{s.token}/answer", bad)[0] == 400
+    finally:
+        srv.stop()
+    out = tmp_path / "old.csv"
+    assert cli.main(["study", "export", "--db", str(db), "--out", str(out)]) == 0
+    df = pd.read_csv(out)
+    assert len(df) == 1 and df[["click_x", "click_block", "first_blocks", "top_block"]].isna().all().all()
+    analyze(db, tmp_path / "rep", command="x")
+    summary = json.loads((tmp_path / "rep" / "summary.json").read_text())
+    assert summary["first_block"] is None and summary["answers"] == 1
+    assert "Which block falls first" not in (tmp_path / "rep" / "report.md").read_text()
+
+
+def test_analyze_scores_first_block_clicks_against_the_first_block_to_move(asking, tmp_path: Path) -> None:
+    """Hand-made answers on the 8 test scenes (per group S1 < S2 stand, U1 < U2 fall, by id):
+    2D-U1 rated 1, click on a first block (right); 2D-U2 rated 2, click on a block that did not
+    move first (wrong); 3D-U1 rated 1, click on the background (wrong); 3D-U2 rated 2, skipped;
+    2D-S1 rated 1 with a click (asked, but the tower stands); every other scene rated 4 or 5."""
+    db, [(sid_, token)] = asking
+    with sqlite3.connect(db) as c:
+        info = {r[0]: (bool(r[1]), r[2]) for r in c.execute("SELECT scene_id, stable, grp FROM scenes")}
+        truth = {
+            r[0]: (json.loads(r[1]), r[2])
+            for r in c.execute("SELECT scene_id, first_blocks, top_block FROM scene_blocks")
+        }
+    names = {}
+    for g in ("2D", "3D"):
+        mine = sorted(s for s in info if info[s][1] == f"4B-{g}-Uni")
+        stand, fall = [s for s in mine if info[s][0]], [s for s in mine if not info[s][0]]
+        names |= {f"{g}-S1": stand[0], f"{g}-S2": stand[1], f"{g}-U1": fall[0], f"{g}-U2": fall[1]}
+    m = {k: stored_mask(db, s) for k, s in names.items()}
+    right = next(k for k in truth[names["2D-U1"]][0] if (m["2D-U1"] == k + 1).any())
+    wrong = next(k for k in range(4) if k not in truth[names["2D-U2"]][0] and (m["2D-U2"] == k + 1).any())
+    plan = {
+        "2D-U1": (1, Click(*pixel_of(m["2D-U1"], right + 1))),
+        "2D-U2": (2, Click(*pixel_of(m["2D-U2"], wrong + 1))),
+        "3D-U1": (1, Click(*pixel_of(m["3D-U1"], 0))),
+        "3D-U2": (2, None),
+        "2D-S1": (1, Click(*pixel_of(m["2D-S1"], int(m["2D-S1"].max())))),
+    }
+    by_id = {s: k for k, s in names.items()}
+    con = connect(db)
+    for s in order(db, sid_):
+        rating, click = plan.get(by_id[s], (5 if info[s][0] else 4, None))
+        record_answer(con, token, s, rating, 100, click=click)
+    con.close()
+    analyze(db, tmp_path / "rep", command="x")
+    fb = json.loads((tmp_path / "rep" / "summary.json").read_text())["first_block"]
+    assert (fb["asked_after"], fb["asked"], fb["asked_on_standing"], fb["skipped"]) == ([1, 2], 5, 1, 1)
+    assert (fb["scored"], fb["background"]) == (3, 1)
+    assert (fb["overall"]["human"]["correct"], fb["overall"]["human"]["n"]) == (1, 3)
+    assert fb["overall"]["human"]["ci95"] == pytest.approx(list(wilson(1, 3)))
+    pg = {r["group"]: r for r in fb["per_group"]}
+    assert pg["4B-2D-Uni"]["human"]["accuracy"] == 0.5 and pg["4B-3D-Uni"]["human"]["accuracy"] == 0.0
+    scored = [names["2D-U1"], names["2D-U2"], names["3D-U1"]]
+    tops = sum(truth[s][1] in truth[s][0] for s in scored)
+    assert fb["overall"]["top_block"]["correct"] == tops and fb["overall"]["top_block"]["n"] == 3
+    assert fb["overall"]["chance"] == pytest.approx(np.mean([len(truth[s][0]) / 4 for s in scored]))
+    md = (tmp_path / "rep" / "report.md").read_text()
+    assert "## Which block falls first (the first-block question)" in md
+    assert "| Overall | 3 | 33.3 |" in md and "1 on the background" in md

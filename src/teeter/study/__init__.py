@@ -15,6 +15,7 @@ from .app import CSP, MAX_BODY, create_app, same_origin, serve
 from .errors import AnswerRejected, StudyError
 from .ratings import (
     CANNOT_TELL_CHOICES,
+    FIRST_BLOCK_RATINGS,
     LABELS,
     RATING_CUTS,
     RATINGS,
@@ -24,9 +25,11 @@ from .ratings import (
     rating_from_p_fall,
 )
 from .store import (
+    CLICK_COLUMNS,
     EXPORT_COLUMNS,
     PAPER_PER_GROUP,
     PICTURE_SIZE,
+    Click,
     Pictures,
     Progress,
     Subject,
@@ -51,8 +54,10 @@ from .store import (
 
 __all__ = [
     "CANNOT_TELL_CHOICES",
+    "CLICK_COLUMNS",
     "CSP",
     "EXPORT_COLUMNS",
+    "FIRST_BLOCK_RATINGS",
     "MAX_BODY",
     "PAPER_PER_GROUP",
     "PICTURE_SIZE",
@@ -62,6 +67,7 @@ __all__ = [
     "RATINGS",
     "RATING_CUTS",
     "AnswerRejected",
+    "Click",
     "Pictures",
     "Progress",
     "StudyError",

@@ -1,6 +1,7 @@
 """The human-versus-machine analysis of a study's answers, as in the paper (docs/study.md):
 accuracy per group and per scene parameter, rating histograms, correlations, failure galleries,
-model raters apart from people; written as report.md/html, summary.json, per_group.csv, figures/."""
+model raters apart from people, and, in a study that asks it, which block people think falls first;
+written as report.md/html, summary.json, per_group.csv, figures/."""
 
 from __future__ import annotations
 
@@ -14,10 +15,10 @@ import pandas as pd
 
 from .. import __version__, paper
 from ..files import atomic_path, atomic_write
-from ..report import MISSING, Block, Figure, Heading, Paragraph, Table, percent
+from ..report import MISSING, Block, Figure, Heading, Paragraph, Table, percent, percent_range
 from ..report import write as write_report
 from ..scenes import GROUP_NAMES
-from ..scoring import judged_to_fall, read_predictions
+from ..scoring import first_block_accuracy, judged_to_fall, read_predictions
 from .errors import StudyError
 from .ratings import CONFIDENCE_BINS, RATINGS, human_credit, model_bin
 from .store import (
@@ -142,6 +143,7 @@ def analyze(
         "galleries": {k: v["scene_id"].tolist() for k, v in galleries.items()},
         "response_ms_median": _median_ms(ans),
         "model_raters": raters,
+        "first_block": _first_block(ans, meta, [r["group"] for r in per_group]),
     }
     with closing(connect(db)) as con:
         pictures = study_pictures(con, db, data)
@@ -155,6 +157,44 @@ def analyze(
     blocks = _report_blocks(summary, figures, galleries, gallery)
     md, _ = write_report(blocks, out / "report.md", out / "report.html", title="Human study report")
     return md
+
+
+def _first_block(ans: pd.DataFrame, meta: dict[str, Any], groups: list[str]) -> dict[str, Any] | None:
+    """The first-block question scored, or None for a study that does not ask it. Scored are the
+    answers where it was asked (a rating in ``first_block_ratings``) on a tower that falls and a
+    click was given: right when the clicked block is one of the blocks that moved first (a click on
+    the background is wrong). The "top block falls" baseline is scored on exactly those answers;
+    ``chance`` is the expected accuracy of a block picked at random on them."""
+    if not meta.get("ask_first_block"):
+        return None
+    first = ans["first_blocks"].map(lambda t: json.loads(t) if isinstance(t, str) else [])
+    asked = ans["rating"].isin(meta["first_block_ratings"])
+    falls = ~ans["stable"] & (first.map(len) > 0)
+    clicked = ans["click_block"].notna()
+    scored = ans[asked & falls & clicked]
+
+    def score(frame: pd.DataFrame) -> dict[str, Any]:
+        truth = first[frame.index].tolist()
+        pick = [int(b) for b in frame["click_block"]]
+        return {
+            "answers": len(frame),
+            "human": first_block_accuracy(pick, truth),
+            "top_block": first_block_accuracy([int(b) for b in frame["top_block"]], truth),
+            "chance": float(np.mean([len(f) / n for f, n in zip(truth, frame["n_blocks"], strict=True)]))
+            if len(frame)
+            else None,
+        }
+
+    return {
+        "asked_after": list(meta["first_block_ratings"]),
+        "asked": int(asked.sum()),
+        "asked_on_standing": int((asked & ~falls).sum()),
+        "skipped": int((asked & falls & ~clicked).sum()),
+        "background": int((scored["click_block"] == -1).sum()),
+        "scored": len(scored),
+        "overall": score(scored),
+        "per_group": [{"group": g, **score(scored[scored["group"] == g])} for g in groups],
+    }
 
 
 def _by(frame: pd.DataFrame, col: str) -> list[tuple[Any, pd.DataFrame]]:
@@ -475,10 +515,39 @@ def _report_blocks(
                 + [str(raters[m]["histogram"][k]) for m in names]
             )
         b.append(_table(rows))
+    if s.get("first_block"):
+        b += _first_block_blocks(s["first_block"])
     b.append(
         Paragraph(f"Made by `{s['command']}` with teeter {s['teeter_version']}; numbers in summary.json.")
     )
     return b
+
+
+def _first_block_blocks(fb: dict[str, Any]) -> list[Block]:
+    after = " or ".join(map(str, fb["asked_after"]))
+
+    def cell(m: dict[str, Any]) -> list[str]:
+        return [percent(m["accuracy"]), percent_range(m["ci95"]) if m["n"] else MISSING]
+
+    rows = [["Group", "Answers scored", "Humans (%)", "95% CI", "Top block (%)", "95% CI", "Chance (%)"]]
+    for r in [*fb["per_group"], {"group": "Overall", **fb["overall"]}]:
+        rows.append(
+            [r["group"], str(r["answers"]), *cell(r["human"]), *cell(r["top_block"]), percent(r["chance"])]
+        )
+    return [
+        Heading("Which block falls first (the first-block question)", 2),
+        Paragraph(
+            f"After a rating of {after} people were asked to click the block they think will fall first. "
+            f"{fb['asked']} answers were asked; {fb['asked_on_standing']} of them were on towers that stand "
+            f"(no first block to score), {fb['skipped']} skipped the click, and {fb['scored']} clicks on "
+            f"towers that fall are scored ({fb['background']} on the background, which count as wrong). "
+            "A click is right when its block is one of those that first moved more than tau in Bullet "
+            "(blocks that crossed at the same checked time all count). *Top block*: the baseline that "
+            "says the highest block falls first, on the same answers; *chance*: a block picked at random. "
+            "95% Wilson intervals."
+        ),
+        _table(rows),
+    ]
 
 
 def _model_raters(

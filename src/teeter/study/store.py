@@ -320,6 +320,7 @@ def _write_pictures(
 
     out.mkdir(parents=True)
     desc = "copy pictures" if copy else f"render pictures at {size} px"
+    desc += f", render block masks at {size} px" if masks and copy else ""
     made: dict[str, bytes] = {}
     for sid, r in tqdm(rows.iterrows(), total=len(rows), desc=desc, unit="picture", disable=not progress):
         drawn = None
