@@ -3,11 +3,14 @@ started here on a free loopback port, and the SQLite file is read back after eve
 
 from __future__ import annotations
 
+import io
 import sqlite3
 from pathlib import Path
 
+import numpy as np
 import playwright.sync_api as sync_api
 import pytest
+from PIL import Image
 
 from teeter.study import PICTURE_SIZE, RATINGS, create_study
 
@@ -190,3 +193,98 @@ def test_two_participants_at_once_keep_their_own_orders_one_on_a_phone(browser, 
         assert got == [(sc, rating_for(s.id, k)) for k, sc in enumerate(orders[s.id])]
     desk.close()
     phone.close()
+
+
+@pytest.fixture(scope="module")
+def asking(tmp_path_factory: pytest.TempPathFactory):
+    """A study with the first-block question at the default 512 px (pictures and masks rendered)."""
+    data = study_data(tmp_path_factory)
+    db = tmp_path_factory.mktemp("asking") / "study.sqlite"
+    return db, create_study(data, db, subjects=1, per_group=2, seed=2, ask_first_block=True)
+
+
+def block_mask(db: Path, scene: str) -> np.ndarray:
+    with sqlite3.connect(db) as con:
+        (png,) = con.execute("SELECT mask FROM scene_blocks WHERE scene_id = ?", (scene,)).fetchone()
+    return np.asarray(Image.open(io.BytesIO(png)))
+
+
+def inside(mask: np.ndarray, value: int, margin: int = 4) -> tuple[int, int]:
+    """(x, y) of a pixel of ``value`` whose whole (2 margin + 1)^2 neighbourhood has that value, so a
+    click a pixel off from rounding still lands on it."""
+    same = mask == value
+    h, w = mask.shape
+    ok = np.ones_like(same)
+    for dy in range(-margin, margin + 1):
+        for dx in range(-margin, margin + 1):
+            ok &= np.roll(np.roll(same, dy, 0), dx, 1)
+    ok[:margin] = ok[-margin:] = False
+    ok[:, :margin] = ok[:, -margin:] = False
+    ys, xs = np.nonzero(ok)
+    assert len(xs), f"no pixel deep inside value {value}"
+    return int(xs[len(xs) // 2]), int(ys[len(ys) // 2])
+
+
+def clicks(db: Path) -> dict[str, tuple]:
+    with sqlite3.connect(db) as con:
+        return {
+            r[0]: r[1:]
+            for r in con.execute(
+                "SELECT scene_id, rating, click_x, click_y, click_block, click_ms FROM answers"
+            )
+        }
+
+
+def test_the_first_block_question_stores_the_block_under_the_click(browser, asking) -> None:
+    db, (s,) = asking
+    scenes = order(db, s.id)
+    server = Server(db)
+    page = browser.new_page(viewport={"width": 1024, "height": 600})  # the picture shown at about 2/3
+    refused = []
+    page.on("console", lambda m: refused.append(m.text) if "Content Security Policy" in m.text else None)
+    prompt = page.get_by_text("Click the block you think will fall first.")
+    try:
+        page.goto(server.url + s.url_path + "/rate")
+        on_image(page, s.token, scenes[0], 0, len(scenes))
+        expect(prompt).to_be_hidden()
+        mask = block_mask(db, scenes[0])
+        assert mask.shape == (PICTURE_SIZE, PICTURE_SIZE)
+        block = int(np.bincount(mask.ravel())[1:].argmax()) + 1  # the block seen largest, id + 1
+        x, y = inside(mask, block)
+        page.get_by_role("button", name=NAME[1], exact=True).click()
+        expect(prompt).to_be_visible()
+        expect(page.get_by_role("button", name=NAME[1], exact=True)).to_be_hidden()
+        assert clicks(db) == {}, "the rating waits for the click"
+        page.keyboard.press("3")  # rating keys do nothing while the picture asks for a click
+        box = page.locator("#stimulus").bounding_box()
+        scale = box["width"] / PICTURE_SIZE
+        assert scale < 0.8, "the picture must be shown scaled down, so that the scaling is tested"
+        page.mouse.click(box["x"] + (x + 0.5) * scale, box["y"] + (y + 0.5) * scale)
+        on_image(page, s.token, scenes[1], 1, len(scenes))
+        got = clicks(db)[scenes[0]]
+        assert got[0] == 1 and abs(got[1] - x) <= 2 and abs(got[2] - y) <= 2, (got, x, y)
+        assert got[3] == block - 1 == int(mask[got[2], got[1]]) - 1, (
+            "the stored block is the one under the pixel"
+        )
+        assert got[4] >= 0
+
+        bx, by = inside(block_mask(db, scenes[1]), 0)  # the background
+        page.keyboard.press("2")
+        expect(prompt).to_be_visible()
+        page.mouse.click(box["x"] + (bx + 0.5) * scale, box["y"] + (by + 0.5) * scale)
+        on_image(page, s.token, scenes[2], 2, len(scenes))
+        got = clicks(db)[scenes[1]]
+        assert got[0] == 2 and abs(got[1] - bx) <= 2 and abs(got[2] - by) <= 2 and got[3] == -1, got
+
+        page.get_by_role("button", name=NAME[1], exact=True).click()
+        page.get_by_role("button", name="Skip").click()
+        on_image(page, s.token, scenes[3], 3, len(scenes))
+        assert clicks(db)[scenes[2]] == (1, None, None, None, None)
+
+        page.get_by_role("button", name=NAME[5], exact=True).click()  # a stable rating: not asked
+        expect(page.get_by_role("heading", name="Thank you!")).to_be_visible()
+        assert clicks(db)[scenes[3]] == (5, None, None, None, None)
+    finally:
+        page.close()
+        server.stop()
+    assert refused == [], "the page must need nothing the Content-Security-Policy refuses"
