@@ -25,6 +25,7 @@ from conftest import STUDY_GROUPS as GROUPS
 from conftest import Server, order, study_data
 from teeter import cli
 from teeter.dataset import get_scene, load_index
+from teeter.files import checksum
 from teeter.rendering import render
 from teeter.scoring import read_predictions, wilson
 from teeter.study import (
@@ -1192,3 +1193,22 @@ def test_analyze_scores_first_block_clicks_against_the_first_block_to_move(askin
     md = (tmp_path / "rep" / "report.md").read_text()
     assert "## Which block falls first (the first-block question)" in md
     assert "| Overall | 3 | 33.3 |" in md and "1 on the background" in md
+
+
+def test_ask_first_block_on_a_dataset_without_first_exceeded_is_one_line(
+    data: Path, tmp_path: Path, capsys
+) -> None:
+    old = tmp_path / "old-data"  # as a dataset made before the index had per-block times
+    shutil.copytree(data, old)
+    load_index(old).drop(columns=["first_exceeded"]).to_parquet(old / "index.parquet")
+    card = json.loads((old / "dataset.json").read_text())
+    card["checksums"]["index.parquet"] = checksum(old / "index.parquet")
+    (old / "dataset.json").write_text(json.dumps(card))
+    out = tmp_path / "studies"
+    out.mkdir()
+    base = ["study", "create", "--data", str(old), "--db", str(out / "s.sqlite"), "--picture-size", "64"]
+    assert cli.main([*base, "--ask-first-block"]) == 2
+    err = capsys.readouterr().err
+    assert "has no per-block first_exceeded column" in err and "--ask-first-block" in err
+    assert err.count("\n") == 1 and list(out.iterdir()) == []
+    assert cli.main(base) == 0, "without the question such a dataset is still fine"
