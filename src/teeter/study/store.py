@@ -209,11 +209,12 @@ def create_study(
     is rendered at ``picture_size`` with the same camera and kept in the study file (so a click's
     pixel names a block), beside the block(s) that moved first by the index's ``first_exceeded`` and
     the top block (the baseline). The scene orders follow from the seed; the tokens come from
-    :mod:`secrets` and cannot be guessed (nor reproduced). The dataset is checked against its checksums first
-    (``verify`` "fast" or "full", :func:`teeter.verify.require_verified`), so a missing or changed
-    picture is named before anything is made. Nothing is written before every check has passed, the study
-    file is written under a temporary name and moved into place, and a failed create leaves neither
-    it nor the picture folder behind; an existing ``db`` or picture folder is never overwritten."""
+    :mod:`secrets` and cannot be guessed (nor reproduced). The dataset is checked against its
+    checksums first (``verify`` "fast" or "full", :func:`teeter.verify.require_verified`), so a
+    missing or changed picture is named before anything is made. Nothing is written before every
+    check has passed, the study file is written under a temporary name and moved into place, and a
+    failed create leaves neither it nor the picture folder behind; an existing ``db`` or picture
+    folder is never overwritten."""
     from ..dataset import is_url, load_card, load_index
     from ..verify import require_verified
 
@@ -326,8 +327,10 @@ def _write_pictures(
         drawn = None
         if masks or not copy:
             drawn = render(scene_from_dict(json.loads(r["scene"]), check=False), size, **render_kw)
-        png = (root / r["image"]).read_bytes() if copy or drawn is None else drawn.png()
-        atomic_write(out / f"{sid}.png", png)
+        if copy or drawn is None:
+            atomic_write(out / f"{sid}.png", (root / r["image"]).read_bytes())
+        else:
+            atomic_write(out / f"{sid}.png", drawn.png())
         if masks and drawn is not None:
             made[str(sid)] = drawn.mask_png()
     return made
