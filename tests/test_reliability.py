@@ -34,7 +34,11 @@ CASES: dict[str, list[str]] = {
     "shards": ["{DATA}", "--out", "{OUT}", "--quiet"],
     "train": ["--data", "{DATA}", "--out", "{OUT}", "--epochs", "1", "--quiet"],
     "predict": ["--model", "paper", "{PICTURE}"],
-    "experiment": ["intra", "--data", "{DATA}", "--out", "{OUT}", "--quiet"],
+    **{
+        f"experiment {which}": ["--data", "{DATA}", "--out", "{OUT}", "--quiet"]
+        for which in ("intra", "cross", "general", "pilot", "all")
+    },
+    "experiment real": ["--model", "paper", "--photos", "{PHOTOS}", "--out", "{OUT}"],
     "reproduce": ["--out", "{OUT}", "--quiet"],
     "score": ["--predictions", "{PREDICTIONS}", "--data", "{DATA}", "--out", "{OUT}", "--quiet"],
     "study create": ["--data", "{DATA}", "--db", "{OUT}", "--picture-size", "32", "--per-group", "2"],
@@ -62,7 +66,7 @@ NO_OUT = {
     "study status": "prints to stdout",
     "study add-model": "adds rows to the study it is given (--db is an input)",
 }
-INPUTS = ("{DATA}", "{SCENE}", "{PICTURE}", "{PREDICTIONS}", "{DB}", "{RATINGS}")
+INPUTS = ("{DATA}", "{SCENE}", "{PICTURE}", "{PREDICTIONS}", "{DB}", "{RATINGS}", "{PHOTOS}")
 
 
 def subcommands() -> list[str]:
@@ -92,7 +96,8 @@ def test_every_subcommand_is_covered_or_exempt_with_a_reason() -> None:
 
 @pytest.fixture(scope="module")
 def inputs(data: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
-    """Valid inputs for every command: the tiny dataset, a scene file, a picture, predictions, a study."""
+    """Valid inputs for every command: the tiny dataset, a scene file, a picture, predictions, a
+    study, a photo folder."""
     from teeter.study import create_study
 
     root = tmp_path_factory.mktemp("inputs")
@@ -109,6 +114,10 @@ def inputs(data: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, st
     db = root / "study.sqlite"
     create_study(data, db, subjects=1, per_group=2, picture_size=32)
     (root / "ratings.json").write_text("{}")
+    photos = root / "photos"
+    (photos / "images").mkdir(parents=True)
+    shutil.copy(data / index["image"].iloc[0], photos / "images" / "a.png")
+    (photos / "labels.csv").write_text("image,falls\na.png,1\n")
     return {
         "{DATA}": str(data),
         "{SCENE}": str(scene),
@@ -117,6 +126,7 @@ def inputs(data: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, st
         "{PREDICTIONS}": str(root / "p.csv"),
         "{DB}": str(db),
         "{RATINGS}": str(root / "ratings.json"),
+        "{PHOTOS}": str(photos),
     }
 
 

@@ -505,6 +505,26 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_experiment_real(args: argparse.Namespace) -> int:
+    from .real import evaluate_photos
+
+    _out_folder(args.out)
+    res = evaluate_photos(
+        args.model, args.photos, args.out, **given(args, "gallery", "device"), command=_command_line(args)
+    )
+    lo, hi = res["ci95"]
+    print(
+        f"{res['model_record']['name']}: {100 * res['accuracy']:.1f}% of {res['n']} photos "
+        f"(95% CI {100 * lo:.1f}-{100 * hi:.1f})"
+    )
+    for name, j in res["judges"].items():
+        if name != "model":
+            print(f"  {name}: {100 * j['accuracy']:.1f}%")
+    for name in ("report.md", "report.html", "results.json"):
+        print(Path(args.out) / name)
+    return 0
+
+
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from .experiments import reproduce
 
@@ -910,35 +930,85 @@ def build_parser() -> argparse.ArgumentParser:
     )
     mo.set_defaults(func=cmd_models)
 
-    e = sub.add_parser("experiment", help="the paper's experiments: intra, cross, general, pilot or all")
-    e.add_argument("which", choices=("intra", "cross", "general", "pilot", "all"))
-    e.add_argument("--data", required=True, help="dataset folder")
-    e.add_argument("--out", default="experiments", help="output folder (default experiments)")
+    e = sub.add_parser(
+        "experiment", help="the paper's experiments (intra, cross, general, pilot, all) or real photos (real)"
+    )
+    es = e.add_subparsers(dest="which", required=True, parser_class=_Parser)
+    helps = {
+        "intra": "train and test within each group",
+        "cross": "train on simple groups, test on complex ones and the reverse",
+        "general": "train on all groups but one, test on the one left out",
+        "pilot": "several networks on four groups",
+        "all": "intra, cross, general and pilot, with results.json over them",
+    }
     ex = functools.partial(Default, "experiments", "ExperimentConfig")
-    e.add_argument("--model", default=ex("model"), help=model_help)
-    e.add_argument("--pretrained", nargs="?", const="imagenet", default=None, help=pre_help)
-    e.add_argument("--epochs", type=_positive("--epochs"), default=ex("epochs"), help="default %(default)s")
-    e.add_argument(
-        "--intra-epochs",
-        type=_positive("--intra-epochs"),
-        default=ex("intra_epochs"),
-        help="default: --epochs",
+    for which, what in helps.items():
+        x = es.add_parser(which, help=what)
+        x.add_argument("--data", required=True, help="dataset folder")
+        x.add_argument("--out", default="experiments", help="output folder (default experiments)")
+        x.add_argument("--model", default=ex("model"), help=model_help)
+        x.add_argument("--pretrained", nargs="?", const="imagenet", default=None, help=pre_help)
+        x.add_argument(
+            "--epochs", type=_positive("--epochs"), default=ex("epochs"), help="default %(default)s"
+        )
+        x.add_argument(
+            "--intra-epochs",
+            type=_positive("--intra-epochs"),
+            default=ex("intra_epochs"),
+            help="default: --epochs",
+        )
+        x.add_argument(
+            "--size", type=_positive("--size"), default=ex("size"), help="input px (default: per model)"
+        )
+        x.add_argument(
+            "--batch-size",
+            type=_positive("--batch-size"),
+            default=ex("batch_size"),
+            help="default %(default)s",
+        )
+        x.add_argument(
+            "--max-train-per-group",
+            type=_positive("--max-train-per-group"),
+            default=ex("max_train_per_group"),
+        )
+        x.add_argument(
+            "--pilot-models", default=None, help="comma-separated (default: the paper's three + 2)"
+        )
+        x.add_argument("--seed", type=int, default=ex("seed"), help="default %(default)s")
+        x.add_argument("--device", default=ex("device"), help="default %(default)s")
+        _add_verify_flag(x, ex("verify"))
+        x.add_argument("--quiet", action="store_true")
+        x.set_defaults(func=cmd_experiment)
+
+    er = es.add_parser(
+        "real",
+        help="score a trained model on real photographs beside people and vision-language models",
+        description="Score a trained model on a folder of real photos (labels.csv: image,falls; "
+        "optionally humans.csv and vlms.csv) and write OUT/results.json, report.md and report.html "
+        "(docs/real.md).",
     )
-    e.add_argument(
-        "--size", type=_positive("--size"), default=ex("size"), help="input px (default: per model)"
+    rl = functools.partial(Default, "real", "evaluate_photos")
+    er.add_argument(
+        "--model",
+        required=True,
+        help="a shipped model's name (teeter models lists them, e.g. paper), a run folder or a .pt file, "
+        "as teeter predict takes it",
     )
-    e.add_argument(
-        "--batch-size", type=_positive("--batch-size"), default=ex("batch_size"), help="default %(default)s"
+    er.add_argument(
+        "--photos",
+        required=True,
+        help="folder with labels.csv (image,falls; 1 = falls), the photos in images/ (or beside "
+        "labels.csv), optionally humans.csv and vlms.csv (e.g. ../shared/real/lerer-photos)",
     )
-    e.add_argument(
-        "--max-train-per-group", type=_positive("--max-train-per-group"), default=ex("max_train_per_group")
+    er.add_argument("--out", required=True, help="folder for results.json, report.md, report.html")
+    er.add_argument(
+        "--gallery",
+        type=int,
+        default=rl("gallery"),
+        help="most photos in each gallery, wrong and right (default %(default)s)",
     )
-    e.add_argument("--pilot-models", default=None, help="comma-separated (default: the paper's three + 2)")
-    e.add_argument("--seed", type=int, default=ex("seed"), help="default %(default)s")
-    e.add_argument("--device", default=ex("device"), help="default %(default)s")
-    _add_verify_flag(e, ex("verify"))
-    e.add_argument("--quiet", action="store_true")
-    e.set_defaults(func=cmd_experiment)
+    er.add_argument("--device", default=rl("device"), help="default %(default)s")
+    er.set_defaults(func=cmd_experiment_real)
 
     u = sub.add_parser("reproduce", help="generate data, run the three experiments, write the report")
     rp = functools.partial(Default, "experiments", "reproduce")
@@ -1071,11 +1141,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _command_parser(parser: argparse.ArgumentParser, args: argparse.Namespace) -> argparse.ArgumentParser:
     """The (sub)parser of the command that ``args`` came from."""
-    for attr in ("command", "study_command"):
+    for attr in ("command", "study_command", "which"):
         subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
-        if not subs or not hasattr(args, attr):
+        if not subs:
             break
-        parser = subs[0].choices[getattr(args, attr)]
+        if hasattr(args, attr) and getattr(args, attr) in subs[0].choices:
+            parser = subs[0].choices[getattr(args, attr)]
     return parser
 
 

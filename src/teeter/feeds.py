@@ -3,7 +3,7 @@ shards (streamed), behind one interface, :func:`open_source`.
 
 A source gives the training loop a :class:`Feed` (batches per epoch, the validation images, the
 batch-norm calibration images, what was used) and gives evaluation the labelled scenes of one
-split. Pictures are prepared the same way from both: RGB, resized bilinearly, uint8 3 x size x size.
+split. Pictures are prepared the same way from both (:mod:`teeter.pictures`): uint8 3 x size x size.
 From a folder they are cached per (size, group, split) under DATA/cache/; from shards they are
 streamed every epoch (:class:`ShardStream`), each process reading its own shards.
 """
@@ -29,6 +29,7 @@ from torch.utils.data import DataLoader, Dataset, IterableDataset, get_worker_in
 from .dataset import is_url, load_index
 from .errors import TeeterError
 from .files import atomic_path
+from .pictures import TooLarge, decode
 from .shards import group_counts, is_shard_source, iter_shard, shard_paths
 
 if TYPE_CHECKING:
@@ -112,33 +113,6 @@ def carve_validation(rows: pd.DataFrame, fraction: float, seed: int) -> tuple[pd
 # --- pictures -------------------------------------------------------------------------------
 
 
-class _TooLarge(ValueError):
-    """A picture with more pixels than Pillow's decompression-bomb limit."""
-
-
-def _decode(path: Path | io.BytesIO, size: int | None) -> tuple[np.ndarray, tuple[int, int]]:
-    """(uint8 3 x size x size, the picture's own (width, height)): RGB, resized bilinearly."""
-    import warnings
-
-    from PIL import Image
-
-    limit = Image.MAX_IMAGE_PIXELS or 0
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", Image.DecompressionBombWarning)
-            opened = Image.open(path)
-    except Image.DecompressionBombError:
-        raise _TooLarge(f"more than {2 * limit:,} pixels (at most {limit:,})") from None
-    with opened as im:
-        if limit and im.width * im.height > limit:
-            raise _TooLarge(f"{im.width}x{im.height} is {im.width * im.height:,} pixels (at most {limit:,})")
-        own = im.size
-        im = im.convert("RGB")
-        if size and im.size != (size, size):
-            im = im.resize((size, size), Image.BILINEAR)
-        return np.asarray(im, dtype=np.uint8).transpose(2, 0, 1), own
-
-
 def read_picture(path: str | Path, size: int | None) -> tuple[torch.Tensor, tuple[int, int]]:
     """(:func:`decode_image` of the picture, its own (width, height) before resizing)."""
     from PIL import UnidentifiedImageError
@@ -147,8 +121,8 @@ def read_picture(path: str | Path, size: int | None) -> tuple[torch.Tensor, tupl
     if not p.is_file():
         raise FileNotFoundError(f"no image file {p}")
     try:
-        array, own = _decode(p, size)
-    except _TooLarge as e:
+        array, own = decode(p, size)
+    except TooLarge as e:
         raise TrainError(f"cannot read image {p}: too large, {e}; shrink it first") from None
     except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as e:
         raise TrainError(
@@ -158,8 +132,9 @@ def read_picture(path: str | Path, size: int | None) -> tuple[torch.Tensor, tupl
 
 
 def decode_image(path: str | Path, size: int | None) -> torch.Tensor:
-    """One picture as a 3 x size x size uint8 tensor, prepared exactly as training prepares them:
-    RGB, resized bilinearly (a non-square picture is squashed; ``size`` None: kept as it is).
+    """One picture as a 3 x size x size uint8 tensor, prepared exactly as training prepares them
+    (:func:`teeter.pictures.prepare`: upright, RGB over white, centre square, resized bilinearly;
+    ``size`` None: kept at its own size).
     TrainError for an unreadable picture or one over Pillow's decompression-bomb limit."""
     return read_picture(path, size)[0]
 
@@ -373,7 +348,7 @@ class ShardStream(IterableDataset):
         """One scene as this stream yields it; TrainError naming the shard and member when its
         picture does not decode."""
         try:
-            x = torch.from_numpy(_decode(io.BytesIO(png), self.size)[0].copy())
+            x = torch.from_numpy(decode(io.BytesIO(png), self.size)[0].copy())
         except (OSError, SyntaxError, ValueError) as e:
             where = f"shard {shard}, member" if shard else "shard member"
             raise TrainError(

@@ -107,6 +107,63 @@ def metrics(
     }
 
 
+def cohen_kappa(a: Any, b: Any) -> float | None:
+    """Cohen's kappa of two judges' 0/1 answers on the same items: (p_o - p_e) / (1 - p_e), the
+    agreement beyond what their own answer rates give by chance; None for no items, or when both
+    always give the same one answer (p_e = 1)."""
+    a_, b_ = np.asarray(a, dtype=bool), np.asarray(b, dtype=bool)
+    if len(a_) != len(b_):
+        raise ValueError(f"kappa needs answers on the same items, got {len(a_)} and {len(b_)}")
+    if len(a_) == 0:
+        return None
+    observed = float((a_ == b_).mean())
+    chance = float(a_.mean() * b_.mean() + (~a_).mean() * (~b_).mean())
+    return None if chance == 1 else (observed - chance) / (1 - chance)
+
+
+def answers_accuracy(falls: Any, answers: Any) -> dict[str, Any]:
+    """Accuracy of a judge's 0/1 answers (1 = falls) against the labels ``falls``, where an answer
+    may be missing (NaN): every item asked counts, so a missing answer is not correct (as a judge
+    that gives no answer has not got it right). ``n`` the items asked, ``answered`` those with an
+    answer, ``accuracy`` with its Wilson 95% ``ci95`` over ``n``, and ``accuracy_answered`` over
+    the answered ones alone."""
+    truth = np.asarray(falls, dtype=float)
+    given = np.asarray(answers, dtype=float)
+    has = ~np.isnan(given)
+    correct = int((given[has] == truth[has]).sum())
+    n, answered = len(truth), int(has.sum())
+    lo, hi = wilson(correct, n)
+    return {
+        "n": n,
+        "answered": answered,
+        "correct": correct,
+        "accuracy": correct / n if n else None,
+        "ci95": [lo, hi],
+        "accuracy_answered": correct / answered if answered else None,
+    }
+
+
+def correlation(x: Any, y: Any) -> dict[str, Any]:
+    """Pearson's r and Spearman's rho (scipy.stats) of two paired series, with their two-sided
+    p-values and n; None where fewer than 3 pairs or either series has no spread."""
+    from scipy.stats import pearsonr, spearmanr
+
+    x_, y_ = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    keep = ~(np.isnan(x_) | np.isnan(y_))
+    x_, y_ = x_[keep], y_[keep]
+    out: dict[str, Any] = {"n": int(len(x_)), "pearson_r": None, "pearson_p": None}
+    out |= {"spearman_rho": None, "spearman_p": None}
+    if len(x_) < 3 or np.ptp(x_) == 0 or np.ptp(y_) == 0:
+        return out
+    r, rho = pearsonr(x_, y_), spearmanr(x_, y_)
+    return out | {
+        "pearson_r": float(r.statistic),
+        "pearson_p": float(r.pvalue),
+        "spearman_rho": float(rho.statistic),
+        "spearman_p": float(rho.pvalue),
+    }
+
+
 def score_predictions(preds: Any, threshold: float = THRESHOLD) -> dict[str, Any]:
     """``{"pooled": metrics, "groups": {group: metrics}}`` of prediction records (or a DataFrame,
     e.g. a run's predictions.csv) with columns group, stable, p_fall; groups in the order of

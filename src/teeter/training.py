@@ -775,10 +775,18 @@ class SizeWarning(UserWarning):
 def predict_images(model: str | Path, images: list[str], device: str = "cpu") -> list[dict[str, Any]]:
     """p_fall for picture files, after checking every one can be read (so nothing is half-printed).
 
-    ``model`` is a run folder, a .pt file or a shipped name. Each picture is resized to the model's
-    size exactly as the training pictures were (:func:`teeter.feeds.decode_image`); a
-    :class:`SizeWarning` names those that were not already that size.
+    ``model`` is a run folder, a .pt file or a shipped name. Each picture is prepared exactly as the
+    training pictures were (:func:`teeter.pictures.prepare`: upright, RGB, centre square, resized to
+    the model's size); a :class:`SizeWarning` names those that were not already that size.
     """
+    return predict_with_model(model, images, device)[0]
+
+
+def predict_with_model(
+    model: str | Path, images: list[str], device: str = "cpu"
+) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """(:func:`predict_images`' rows, the model's record from :func:`load_model`: model_info, size,
+    epoch and the checkpoint's path), for outputs that record which model answered."""
     set_cpu_threads(None)
     net, meta = load_model(model, device)
     size = meta["size"]
@@ -788,17 +796,18 @@ def predict_images(model: str | Path, images: list[str], device: str = "cpu") ->
         path, (w, h) = other[0]
         warnings.warn(
             f"{len(other)} of {len(images)} pictures are not {size}x{size} px (the first: {path}, {w}x{h}); "
-            f"resized to {size} px as training did, but predictions are most reliable on towers "
-            f"rendered at {size} px (teeter render --size {size})",
+            f"cropped to their centred square and resized to {size} px as training did, but predictions "
+            f"are most reliable on towers rendered at {size} px (teeter render --size {size})",
             SizeWarning,
-            stacklevel=2,
+            stacklevel=3,
         )
     tensors = [x for x, _ in read]
     p = predict_tensor(net, torch.stack(tensors), torch.device(device)) if tensors else np.zeros(0)
-    return [
+    rows = [
         {"image": str(path), "p_fall": round(float(q), 6), "falls": bool(q >= 0.5)}
         for path, q in zip(images, p, strict=True)
     ]
+    return rows, meta
 
 
 __all__ = [
@@ -820,6 +829,7 @@ __all__ = [
     "metrics",
     "mirror",
     "predict_images",
+    "predict_with_model",
     "refuse_other_run",
     "select_rows",
     "train",
