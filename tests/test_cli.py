@@ -110,7 +110,7 @@ def test_the_non_learning_modules_load_no_torch() -> None:
     code = (
         "import sys\n"
         "import teeter.dataset, teeter.baselines, teeter.study, teeter.views, teeter.cli\n"
-        "import teeter.results, teeter.scoring\n"
+        "import teeter.results, teeter.scoring, teeter.real, teeter.pictures\n"
         "teeter.cli.build_parser()\n"
         "print(sorted(m for m in sys.modules if m == 'torch' or m.startswith('torch.')))\n"
     )

@@ -188,8 +188,8 @@ def test_photos_of_any_shape_and_mode_reach_the_model_as_predict_prepares_them(
 # --- bad photo folders ----------------------------------------------------------------------------
 
 
-def _bad(folder: Path, out: Path, capsys) -> str:
-    argv = ["experiment", "real", "--model", "paper", "--photos", str(folder), "--out", str(out)]
+def _bad(folder: Path, out: Path, capsys, *extra: str) -> str:
+    argv = ["experiment", "real", "--model", "paper", "--photos", str(folder), "--out", str(out), *extra]
     assert cli.main(argv) == 2
     captured = capsys.readouterr()
     assert captured.out == "" and captured.err.count("\n") == 1 and "Traceback" not in captured.err
@@ -244,13 +244,9 @@ def test_every_bad_photo_folder_is_one_line_exit_2_and_writes_nothing(
     (tmp_path / "afile").write_text("mine")
     err = _bad(fresh("good"), tmp_path / "afile", capsys)
     assert "--out" in err and "is a file" in err and (tmp_path / "afile").read_text() == "mine"
-    assert "--gallery" in _bad_gallery(fresh("g"), out, capsys)
-
-
-def _bad_gallery(folder: Path, out: Path, capsys) -> str:
-    argv = ["experiment", "real", "--model", "paper", "--photos", str(folder), "--out", str(out)]
-    assert cli.main([*argv, "--gallery", "-1"]) == 2 and not out.exists()
-    return capsys.readouterr().err
+    assert "--gallery" in _bad(fresh("g"), out, capsys, "--gallery", "-1")
+    assert "--device must be auto, cpu" in _bad(fresh("d"), out, capsys, "--device", "tpu")
+    assert "no shipped model of that name" in _bad(fresh("m"), out, capsys, "--model", "papr")
 
 
 def test_a_folder_is_checked_before_the_model_is_loaded(pictures, tmp_path: Path) -> None:

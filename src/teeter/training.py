@@ -788,7 +788,8 @@ def predict_with_model(
     """(:func:`predict_images`' rows, the model's record from :func:`load_model`: model_info, size,
     epoch and the checkpoint's path), for outputs that record which model answered."""
     set_cpu_threads(None)
-    net, meta = load_model(model, device)
+    dev = pick_device(device)
+    net, meta = load_model(model, dev)
     size = meta["size"]
     read = [read_picture(p, size) for p in images]
     other = [(path, own) for path, (_, own) in zip(images, read, strict=True) if own != (size, size)]
@@ -802,7 +803,7 @@ def predict_with_model(
             stacklevel=3,
         )
     tensors = [x for x, _ in read]
-    p = predict_tensor(net, torch.stack(tensors), torch.device(device)) if tensors else np.zeros(0)
+    p = predict_tensor(net, torch.stack(tensors), dev) if tensors else np.zeros(0)
     rows = [
         {"image": str(path), "p_fall": round(float(q), 6), "falls": bool(q >= 0.5)}
         for path, q in zip(images, p, strict=True)
