@@ -143,6 +143,13 @@ def test_images_beside_the_labels_and_no_reference_answers(pictures, tmp_path: P
     assert res["kappa_human_majority"] is None and res["human_fraction_correlation"] is None
     assert len(res["gallery"]["wrong"]) == 1 and len(res["gallery"]["right"]) == 1
     assert "average person" not in (tmp_path / "out" / "report.md").read_text()
+    assert (tmp_path / "out" / "gallery_wrong.png").exists()
+    evaluate_photos("paper", folder, tmp_path / "out", gallery=0)  # again, into the same folder
+    assert (
+        not (tmp_path / "out" / "gallery_wrong.png").exists()
+        and not (tmp_path / "out" / "gallery_right.png").exists()
+    )
+    assert "## Gallery" not in (tmp_path / "out" / "report.md").read_text()
 
 
 def test_the_command_line_prints_the_accuracy_and_the_files(pictures, tmp_path: Path, capsys) -> None:
@@ -214,21 +221,17 @@ def test_every_bad_photo_folder_is_one_line_exit_2_and_writes_nothing(
     (f / "images" / "t3.png").unlink()
     err = _bad(f, out, capsys)
     assert "1 of the 8 photos named in" in err and "(the first: t3.png)" in err
-    f = fresh("label2")
-    pd.DataFrame({"image": NAMES, "falls": [1, 2, *FALLS[2:]]}).to_csv(f / "labels.csv", index=False)
-    assert "falls must be 0 or 1" in _bad(f, out, capsys)
-    f = fresh("labelblank")
-    (f / "labels.csv").write_text("image,falls\nt1.png,1\nt2.png,\n")
-    assert "falls must be 0 or 1" in _bad(f, out, capsys)
-    f = fresh("nocolumn")
-    (f / "labels.csv").write_text("image,stable\nt1.png,1\n")
-    assert "needs the columns image,falls" in _bad(f, out, capsys)
-    f = fresh("norows")
-    (f / "labels.csv").write_text("image,falls\n")
-    assert "lists no photos" in _bad(f, out, capsys)
-    f = fresh("twice")
-    (f / "labels.csv").write_text("image,falls\nt1.png,1\nt1.png,0\n")
-    assert "t1.png appears more than once" in _bad(f, out, capsys)
+    labels = {
+        "image,falls\nt1.png,1\nt2.png,2\n": "falls must be 0 or 1 (1 = the tower fell), got '2' for t2.png",
+        "image,falls\nt1.png,1\nt2.png,\n": "falls must be 0 or 1",
+        "image,stable\nt1.png,1\n": "needs the columns image,falls",
+        "image,falls\n": "lists no photos",
+        "image,falls\nt1.png,1\nt1.png,0\n": "t1.png appears more than once",
+    }
+    for i, (text, expected) in enumerate(labels.items()):
+        f = fresh(f"labels{i}")
+        (f / "labels.csv").write_text(text)
+        assert expected in _bad(f, out, capsys), text
     f = fresh("unknown")
     pd.DataFrame({"image": [*NAMES, "t9.png"], "p0": [1] * 9}).to_csv(f / "humans.csv", index=False)
     assert "humans.csv names 1 photos that labels.csv does not (the first: t9.png)" in _bad(f, out, capsys)

@@ -287,6 +287,9 @@ def evaluate_photos(
     figures = {
         kind: _gallery_figure(frame, found, out / f"gallery_{kind}.png") for kind, frame in galleries.items()
     }
+    for kind, fig in figures.items():
+        if fig is None:
+            (out / f"gallery_{kind}.png").unlink(missing_ok=True)  # an earlier run's, not this one's
     with atomic_path(out / "predictions.csv") as tmp:
         per_photo.to_csv(tmp, index=False)
     from . import report
@@ -429,7 +432,7 @@ def _kappa(k: float | None) -> str:
 def _report(
     result: dict[str, Any], photos: Photos, figures: dict[str, Path | None], most: int
 ) -> list[Block]:
-    rec, pre = result["model_record"], result["preprocessing"]
+    rec = result["model_record"]
     judges = result["judges"]
     has_humans = "human majority" in judges
     what = (
@@ -491,7 +494,14 @@ def _report(
                 f"model with the human majority: {_kappa(result['kappa_human_majority'])}."
             )
         )
-    blocks.append(Heading("Gallery", 2))
+    if most:
+        blocks += _gallery_blocks(result, figures, most)
+    blocks += _record_blocks(result, photos)
+    return blocks
+
+
+def _gallery_blocks(result: dict[str, Any], figures: dict[str, Path | None], most: int) -> list[Block]:
+    blocks: list[Block] = [Heading("Gallery", 2)]
     for kind, title in (("wrong", "Photos the model gets wrong"), ("right", "Photos the model gets right")):
         shown = result["gallery"][kind]
         blocks.append(Heading(title, 3))
@@ -501,7 +511,7 @@ def _report(
         blocks.append(
             Paragraph(
                 f"Most confident first, at most {most}; each photo centre-cropped as the model sees it "
-                f"(shown at {THUMBNAIL} px, the model sees {pre['size']} px)."
+                f"(shown at {THUMBNAIL} px, the model sees {result['preprocessing']['size']} px)."
             )
         )
         fig = figures.get(kind)
@@ -522,8 +532,13 @@ def _report(
                 align="llrr",
             )
         )
+    return blocks
+
+
+def _record_blocks(result: dict[str, Any], photos: Photos) -> list[Block]:
+    rec, pre = result["model_record"], result["preprocessing"]
     sizes = ", ".join(f"{n} at {s}" for s, n in pre["own_sizes"].items())
-    blocks += [
+    blocks: list[Block] = [
         Heading("How this was made", 2),
         Paragraph(
             f"Model `{rec['spec']}`: `{rec['path']}` (sha256 `{rec['sha256']}`), {rec['model']} at "
