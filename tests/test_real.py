@@ -7,6 +7,7 @@ The shared photos (../shared/real/lerer-photos) are not needed here; docs/real.m
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import warnings
 from pathlib import Path
@@ -259,3 +260,26 @@ def test_a_folder_is_checked_before_the_model_is_loaded(pictures, tmp_path: Path
     (folder / "labels.csv").write_text("image,falls\nt1.png,true\n")
     with pytest.raises(PhotoError, match="falls must be 0 or 1"):
         load_photos(folder)
+
+
+SHARED = Path(
+    os.environ.get("TEETER_REAL_PHOTOS")
+    or Path(__file__).resolve().parents[1] / ".." / "shared" / "real" / "lerer-photos"
+)
+"""The shared photo folder: ../shared/real/lerer-photos from the project root, or $TEETER_REAL_PHOTOS."""
+
+
+@pytest.mark.skipif(
+    not (SHARED / "labels.csv").exists(),
+    reason=f"needs the shared photo folder {SHARED} (../shared/real/lerer-photos from the project root, "
+    "or set TEETER_REAL_PHOTOS)",
+)
+def test_the_shared_photos_give_the_figures_of_their_readme(tmp_path: Path) -> None:
+    """The reference rows equal the table in the shared folder's README.md, to its precision."""
+    judges = evaluate_photos("paper", SHARED, tmp_path / "out", gallery=0)["judges"]
+    assert round(100 * judges["average person"]["accuracy"], 1) == 65.6
+    assert [round(100 * x) for x in judges["average person"]["range"]] == [54, 75]
+    expected = {"human majority": 73, "gpt-4v": 60, "claude-3-opus": 58, "llama-adapter-v2": 49}
+    expected |= {"otter": 50, "fuyu-8b": 45}
+    assert {k: round(100 * judges[k]["accuracy"], 1) for k in expected} == expected
+    assert judges["fuyu-8b"]["answered"] == 99 and judges["average person"]["people"] == 107
