@@ -145,3 +145,19 @@ def test_score_refuses_unknown_and_missing_scenes_in_one_line(data, tmp_path, ca
         frame.to_csv(file, index=False)
         assert _score(file, data, out) == 2 and message in capsys.readouterr().err
     assert not out.exists()  # nothing written
+
+
+def test_kappa_judge_accuracy_and_correlation_by_hand() -> None:
+    from teeter.scoring import answers_accuracy, cohen_kappa, correlation
+
+    # p_o 7/8; both say falls half and 3/8 of the time: p_e = 1/2 * 3/8 + 1/2 * 5/8 = 1/2
+    assert cohen_kappa([1, 1, 1, 1, 0, 0, 0, 0], [1, 1, 1, 0, 0, 0, 0, 0]) == pytest.approx(0.75)
+    assert cohen_kappa([1, 0, 1, 0], [0, 1, 0, 1]) == pytest.approx(-1.0)
+    assert cohen_kappa([1, 1], [1, 1]) is None and cohen_kappa([], []) is None
+    with pytest.raises(ValueError, match="same items"):
+        cohen_kappa([1, 0], [1])
+    row = answers_accuracy([1, 0, 1, 0], [1, float("nan"), 0, 0])
+    assert (row["n"], row["answered"], row["correct"], row["accuracy"]) == (4, 3, 2, 0.5)
+    assert row["accuracy_answered"] == pytest.approx(2 / 3)
+    assert correlation([1, 2, 3, 4], [2, 4, 6, 9])["spearman_rho"] == pytest.approx(1.0)
+    assert correlation([1, 1, 1], [1, 2, 3])["pearson_r"] is None

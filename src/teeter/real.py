@@ -47,6 +47,8 @@ HUMANS = "humans.csv"
 VLMS = "vlms.csv"
 IMAGES = "images"
 """The pictures' subfolder; without one, the pictures lie in the photo folder itself."""
+PICTURE_SUFFIXES = (".png", ".jpg", ".jpeg", ".webp", ".bmp", ".tif", ".tiff")
+"""Files counted as pictures when counting those labels.csv leaves out."""
 
 CITATIONS = (
     "Lerer, Gross and Fergus, “Learning Physical Intuition of Block Towers by Example”, ICML 2016 "
@@ -121,8 +123,9 @@ def load_photos(folder: str | Path) -> Photos:
             f"{pictures} (the first: {missing[0]}); add them or remove their rows"
         )
     named = {(pictures / name).resolve() for name in labels["image"]}
-    shown = {".png", ".jpg", ".jpeg", ".webp", ".bmp", ".tif", ".tiff"}
-    unlabelled = sum(1 for p in pictures.iterdir() if p.suffix.lower() in shown and p.resolve() not in named)
+    unlabelled = sum(
+        1 for p in pictures.iterdir() if p.suffix.lower() in PICTURE_SUFFIXES and p.resolve() not in named
+    )
     return Photos(
         folder=folder,
         pictures=pictures,
