@@ -172,3 +172,19 @@ def test_top_block_is_the_highest_corner_not_the_last_block() -> None:
     tilted = Block((0.2, 0.2, 0.6), (0.5, 0.0, 0.3), (0.0, 0.3826834, 0.0, 0.9238795))  # 45 degrees, lower
     assert top_block(Scene([post, lying, tilted])) == 1
     assert top_block(Scene([lying, post])) == 0
+
+
+def test_kappa_judge_accuracy_and_correlation_by_hand() -> None:
+    from teeter.scoring import answers_accuracy, cohen_kappa, correlation
+
+    # p_o 7/8; both say falls half and 3/8 of the time: p_e = 1/2 * 3/8 + 1/2 * 5/8 = 1/2
+    assert cohen_kappa([1, 1, 1, 1, 0, 0, 0, 0], [1, 1, 1, 0, 0, 0, 0, 0]) == pytest.approx(0.75)
+    assert cohen_kappa([1, 0, 1, 0], [0, 1, 0, 1]) == pytest.approx(-1.0)
+    assert cohen_kappa([1, 1], [1, 1]) is None and cohen_kappa([], []) is None
+    with pytest.raises(ValueError, match="same items"):
+        cohen_kappa([1, 0], [1])
+    row = answers_accuracy([1, 0, 1, 0], [1, float("nan"), 0, 0])
+    assert (row["n"], row["answered"], row["correct"], row["accuracy"]) == (4, 3, 2, 0.5)
+    assert row["accuracy_answered"] == pytest.approx(2 / 3)
+    assert correlation([1, 2, 3, 4], [2, 4, 6, 9])["spearman_rho"] == pytest.approx(1.0)
+    assert correlation([1, 1, 1], [1, 2, 3])["pearson_r"] is None
