@@ -31,7 +31,9 @@ from teeter.scenes import (
     validate,
 )
 
-CASES = [(s, g) for s in SAMPLERS for g in GROUPS]
+PAPER_FAMILY = [name for name, s in SAMPLERS.items() if s.family == "paper"]
+"""The samplers of the paper's 16 groups (the cube family's is tested in test_cubes.py)."""
+CASES = [(s, g) for s in PAPER_FAMILY for g in GROUPS]
 
 
 def towers(sampler: str, group_name: str, n: int, seed: int = 3) -> list[Scene]:
@@ -54,7 +56,7 @@ def test_towers_rest_without_interpenetration(sampler, group):
             assert {tuple(round(s, 9) for s in b.size) for b in scene.blocks} == {(0.2, 0.2, 0.6)}
 
 
-@pytest.mark.parametrize("sampler", SAMPLERS)
+@pytest.mark.parametrize("sampler", PAPER_FAMILY)
 def test_nonuni_scales_two_dimensions_within_the_truncation(sampler):
     group = parse_group("14B-2D-NonUni")
     params = get_sampler(sampler).params(size_sigma=0.1, size_delta=0.15)
@@ -65,7 +67,7 @@ def test_nonuni_scales_two_dimensions_within_the_truncation(sampler):
             assert np.all(np.abs(ratio - 1) <= 0.15 + 1e-12)
 
 
-@pytest.mark.parametrize("sampler", SAMPLERS)
+@pytest.mark.parametrize("sampler", PAPER_FAMILY)
 def test_same_seed_same_tower_and_scene_file_round_trip(sampler):
     a, b = towers(sampler, "10B-3D-NonUni", 3, seed=5)[2], towers(sampler, "10B-3D-NonUni", 3, seed=5)[2]
     c = towers(sampler, "10B-3D-NonUni", 4, seed=5)[3]
@@ -119,7 +121,7 @@ def test_samplers_choose_their_own_balance_and_parameters():
     cal = GenerateConfig(sampler="calibrated")
     assert cal.balanced is True and isinstance(cal.tower, TowerParams)
     assert GenerateConfig(sampler="paper", balanced=True).balanced is True
-    with pytest.raises(SamplerError, match="unknown sampler 'tall'; valid: paper, calibrated"):
+    with pytest.raises(SamplerError, match="unknown sampler 'tall'; valid: paper, calibrated, cubes"):
         GenerateConfig(sampler="tall")
     with pytest.raises(SamplerError, match="the paper sampler takes PaperParams, not TowerParams"):
         GenerateConfig(sampler="paper", tower=TowerParams())

@@ -7,6 +7,10 @@ so that the whole tower is centered"); ``framing="metric"`` keeps one scale for 
 ``span`` metres across the picture at the tower's centre, so a 4-block tower looks smaller than a
 14-block one; a tower too large for that scale is the one exception, drawn at the scale that just
 fits it. Either way the tower is centred and whole (docs/generation.md#the-camera).
+``framing="ground"`` is a photographer's tripod (the cube family, docs/real.md): one scale, ``span``
+metres across, the camera aimed at a point ``GROUND_LIFT * span`` above the foot of the scene's
+first block, so the ground under the tower sits at one height in every picture and a tall tower
+reaches higher up it; nothing is refit, so a block far to the side may leave the picture.
 """
 
 from __future__ import annotations
@@ -20,11 +24,14 @@ from ._bullet import pb
 from .errors import TeeterError
 from .scenes import Scene
 
-FRAMINGS = ("auto", "metric")
+FRAMINGS = ("auto", "metric", "ground")
 FILL = 0.86
 """Fraction of the image that a tower's larger projected extent spans in auto framing; the most
 it may span in metric framing before the camera backs off."""
 NEAR, FAR = 0.05, 100.0
+GROUND_LIFT = 0.34
+"""Ground framing: how far above the ground the camera aims, in picture widths (``span``), which
+puts the tower's foot about 0.85 of the way down a level picture."""
 
 
 class CameraError(TeeterError, ValueError):
@@ -41,7 +48,7 @@ class Camera:
     """Vertical (= horizontal) field of view, degrees (5 to 90)."""
     framing: str = "auto"
     span: float = 4.0
-    """Metric framing: metres across the picture at the tower's centre (0.5 to 50)."""
+    """Metric and ground framing: metres across the picture at the tower's centre (0.5 to 50)."""
 
     def __post_init__(self) -> None:
         checks = [
@@ -93,6 +100,11 @@ def matrices(scene: Scene, camera: Camera = Camera()) -> tuple[list[float], list
     else:
         distance = camera.span / 2 / tan
     proj = pb.computeProjectionMatrixFOV(camera.fov, 1.0, NEAR, FAR)
+    if camera.framing == "ground":
+        foot = scene.blocks[0].position
+        target = np.array([foot[0], foot[1], GROUND_LIFT * camera.span])
+        distance = camera.span / 2 / tan
+        return pb.computeViewMatrix(target + distance * back, target, [0, 0, 1]), proj
     for _ in range(5):
         view = pb.computeViewMatrix(target + distance * back, target, [0, 0, 1])
         ndc = _ndc(corners, view, proj)[:, :2]

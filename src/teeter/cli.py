@@ -74,22 +74,27 @@ def _positive(name: str) -> Callable[[str], int]:
 
 def cmd_generate(args: argparse.Namespace) -> int:
     from .dataset import GenerateConfig, generate, load_card
-    from .samplers import get_sampler
+    from .randomize import parse
+    from .samplers import get_sampler, sampler_for
     from .scenes import parse_groups
 
     try:
         groups = tuple(g.name for g in parse_groups(args.groups))
     except ValueError as e:
         raise UsageError(str(e)) from None
-    sampler = given(args, "sampler").get("sampler", GenerateConfig.sampler)
-    tower = get_sampler(sampler).params(**given(args, "size_sigma", "size_delta"))
+    sampler = given(args, "sampler").get("sampler") or sampler_for(groups)
+    nonuni = given(args, "size_sigma", "size_delta")
+    if nonuni and sampler == "cubes":
+        raise UsageError("--size-sigma and --size-delta shape the paper's NonUni blocks; the cubes are equal")
+    tower = get_sampler(sampler).params(**nonuni)
     config = GenerateConfig(
         groups=groups,
         balanced=args.balanced,
         mask=args.mask,
         tower=tower,
         sampler=sampler,
-        camera=_camera_arg(args),
+        camera=_camera_arg(args, get_sampler(sampler).camera),
+        randomize=parse(args.randomize) if args.randomize is not None else None,
         **given(args, "per_group", "size", "seed", "nudges"),
     )
     executor = None
@@ -135,7 +140,8 @@ def _add_sampler_flags(parser: argparse.ArgumentParser, default: Callable[[str],
         choices=tuple(SAMPLERS),
         default=default("sampler"),
         help="paper: Battaglia et al.'s bottom-up process, natural stable rates; "
-        "calibrated: teeter's per-group reach, balanced 50/50 (default %(default)s)",
+        "calibrated: teeter's per-group reach, balanced 50/50; cubes: the cube family's towers "
+        "(default: cubes for --groups cubes, else paper)",
     )
     balance = parser.add_mutually_exclusive_group()
     balance.add_argument(
@@ -306,9 +312,18 @@ def cmd_render(args: argparse.Namespace) -> int:
 
     if Path(args.scene).is_dir():
         return _rerender(args)
+    if args.randomize is not None:
+        raise UsageError(
+            "--randomize is for a dataset folder; a scene file is drawn with the look it carries"
+        )
+    from .camera import Camera
+
     out = _out_file(args.out, "--out")
     mask = _out_file(args.mask, "--mask") if args.mask else None
-    pic = render(_load_scene_arg(args.scene), **given(args, "size"), camera=_camera_arg(args))
+    scene = _load_scene_arg(args.scene)
+    look = scene.meta.get("look") if isinstance(scene.meta.get("look"), dict) else {}
+    own = Camera(**look["camera"]) if "camera" in look else None
+    pic = render(scene, **given(args, "size"), camera=_camera_arg(args, own))
     try:
         with atomic_path(out) as tmp:  # paths checked above; the mask is renamed first, the picture last
             tmp.write_bytes(pic.png())
@@ -324,10 +339,12 @@ def cmd_render(args: argparse.Namespace) -> int:
 def _rerender(args: argparse.Namespace) -> int:
     from .camera import Camera
     from .dataset import load_card
+    from .randomize import parse
     from .rerender import LEGACY_CAMERA, rerender
 
     if args.mask:
         raise UsageError("--mask is for a scene file; a dataset is re-rendered with masks when it has them")
+    randomize = parse(args.randomize) if args.randomize is not None else None
     source_camera = Camera(**load_card(args.scene)["parameters"].get("camera", LEGACY_CAMERA))
     index = rerender(
         args.scene,
@@ -337,6 +354,7 @@ def _rerender(args: argparse.Namespace) -> int:
         workers=args.workers,
         progress=not args.quiet,
         command=_command_line(args),
+        randomize=randomize,
     )
     print(index)
     return 0
@@ -717,7 +735,19 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument(
         "--staging", default=None, help="local folder for the ledgers when --out is a URL (default: a cache)"
     )
-    g.add_argument("--groups", default="all", help="'all' or comma-separated names like 4B-2D-Uni")
+    g.add_argument(
+        "--groups",
+        default="all",
+        help="a family, 'all' (the paper's 16 groups) or 'cubes' (2C, 3C, 4C: towers of 2-4 painted "
+        "cubes, docs/real.md), or comma-separated names like 4B-2D-Uni",
+    )
+    g.add_argument(
+        "--randomize",
+        default=None,
+        help="domain randomization: all, none, or factors like camera,blur=0.5 or all,-colour "
+        "(size, colour, light, backdrop, camera, blur, noise, jpeg, crop; docs/real.md) "
+        "(default: all for cubes, none for the paper's groups)",
+    )
     gen = functools.partial(Default, "dataset", "GenerateConfig")
     g.add_argument(
         "--per-group",
@@ -805,6 +835,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_camera_flags(r, "default: the source dataset's; for a scene file")
     r.add_argument("--mask", default=None, help="also write the block-id mask PNG here (scene file only)")
+    r.add_argument(
+        "--randomize",
+        default=None,
+        help="dataset only: draw every scene's look again under this randomization (all, none, "
+        "camera,blur ..., as generate takes it; the size factor stays the source's) "
+        "(default: keep the looks)",
+    )
     r.add_argument("--workers", type=_positive("--workers"), default=None, help="processes (all cores)")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=cmd_render)

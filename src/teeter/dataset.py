@@ -42,9 +42,29 @@ from .camera import Camera
 from .errors import TeeterError
 from .files import atomic_path, atomic_write, checksum
 from .physics import CHECK_EVERY, PhysicsParams, SimResult, is_fragile, simulate
+from .randomize import Randomize, RandomizeError, draw
 from .rendering import DEFAULT_SIZE, render
-from .samplers import DEFAULT_SAMPLER, PaperParams, SamplerError, TowerParams, get_sampler
-from .scenes import GROUPS, Scene, block_rng, parse_group, scene_from_dict
+from .samplers import (
+    DEFAULT_SAMPLER,
+    CubeParams,
+    PaperParams,
+    SamplerError,
+    TowerParams,
+    get_sampler,
+    sampler_for,
+)
+from .scenes import (
+    FAMILIES,
+    GROUPS,
+    Block,
+    Scene,
+    SceneError,
+    block_rng,
+    group_id,
+    look_rng,
+    parse_group,
+    scene_from_dict,
+)
 
 NEAR_EDGE_MM = 5.0
 """A scene is ``near_edge`` when its analytic margin is within this many mm of zero (docs/dataset.md)."""
@@ -66,14 +86,30 @@ class GenerateConfig:
     """None takes the sampler's default: natural base rates for paper, 50/50 for calibrated."""
     mask: bool = False
     nudges: int = 1
-    tower: TowerParams | PaperParams | None = None
+    tower: TowerParams | PaperParams | CubeParams | None = None
     """The sampler's parameters; None takes its defaults."""
     physics: PhysicsParams = field(default_factory=PhysicsParams)
-    sampler: str = DEFAULT_SAMPLER
-    camera: Camera = field(default_factory=Camera)
+    sampler: str | None = None
+    """None takes the groups' own: paper for the paper's groups, cubes for the cube family."""
+    camera: Camera | None = None
+    """None takes the sampler's default (pitch 35 for the paper's groups, docs/real.md for cubes)."""
+    randomize: Randomize | None = None
+    """Domain randomization (teeter.randomize); None takes the sampler's default: none for the
+    paper's groups, so their pictures stay as the paper drew them, all factors for the cubes."""
 
     def __post_init__(self) -> None:
+        if self.sampler is None:
+            try:
+                object.__setattr__(self, "sampler", sampler_for(self.groups))
+            except SceneError:  # an unknown group: check_config names it
+                object.__setattr__(self, "sampler", DEFAULT_SAMPLER)
         sampler = get_sampler(self.sampler)
+        if self.camera is None:
+            object.__setattr__(self, "camera", sampler.camera)
+        if self.randomize is None:
+            object.__setattr__(self, "randomize", sampler.randomize)
+        elif not isinstance(self.randomize, Randomize):
+            raise RandomizeError(f"randomize must be a teeter.randomize.Randomize, not {self.randomize!r}")
         if self.balanced is None:
             object.__setattr__(self, "balanced", sampler.balanced)
         if self.tower is None:
@@ -118,11 +154,17 @@ def _check_number(
         raise DatasetError(f"{name} must be {kind} {low}{joint}{high} (got {value!r})")
 
 
-def check_tower(tower: TowerParams | PaperParams) -> None:
+def check_tower(tower: TowerParams | PaperParams | CubeParams) -> None:
     """DatasetError naming the first sampler parameter out of range, and its valid range.
 
     ``size_delta`` below 1 keeps every block size positive, and at least ``size_sigma / 100``
     keeps the truncated normal from rejecting more than about 124 draws in 125."""
+    if isinstance(tower, CubeParams):
+        _check_number("side", tower.side, 0.01, 10)
+        if tower.offset is not None:
+            _check_number("offset", tower.offset, 0, 1)
+        _check_number("p_loose", tower.p_loose, 0, 1)
+        return
     _check_number("`size_sigma`", tower.size_sigma, 0, 10)
     _check_number("`size_delta`", tower.size_delta, 0, 1, above=True, below=True)
     if tower.size_delta < tower.size_sigma / 100:
@@ -164,11 +206,25 @@ def check_config(config: GenerateConfig) -> None:
     range; it reads nothing and writes nothing, so a run is refused before it touches a folder."""
     if not config.groups:
         raise DatasetError(f"no scene group given; valid groups: all, {', '.join(g.name for g in GROUPS)}")
+    family = get_sampler(config.sampler).family
+    found: dict[str, list[str]] = {}
     for name in config.groups:
         try:
-            parse_group(name)
+            found.setdefault(parse_group(name).family, []).append(name)
         except ValueError as e:
             raise DatasetError(str(e)) from None
+    if len(found) > 1:
+        which = "; ".join(f"{', '.join(names)}: {fam}" for fam, names in found.items())
+        raise DatasetError(
+            f"a dataset holds groups of one family, not several ({which}); make one dataset per family"
+        )
+    if family not in found:
+        ((other, names),) = found.items()
+        theirs = sampler_for(names)
+        raise DatasetError(
+            f"group {names[0]} is of the {other} family, which the {theirs} sampler draws, "
+            f"not {config.sampler}; use --sampler {theirs}"
+        )
     if len(set(config.groups)) != len(config.groups):
         raise DatasetError(f"groups must not repeat (got {', '.join(config.groups)})")
     _check_number("`per_group`", config.per_group, 1, MAX_PER_GROUP, whole=True)
@@ -197,6 +253,7 @@ class SceneTask:
     physics: PhysicsParams
     sampler: str = DEFAULT_SAMPLER
     camera: Camera = field(default_factory=Camera)
+    randomize: Randomize = field(default_factory=Randomize)
     want_stable: bool = True
     want_unstable: bool = True
     """Whether the client still had room for each label when it sent the task: a candidate of a
@@ -232,6 +289,9 @@ def make_scene(task: SceneTask) -> SceneOutcome:
     rng = block_rng(task.seed, group, task.index)
     scene = get_sampler(task.sampler).sample(group, rng, task.tower)
     scene.meta.update({"group": task.group, "index": task.index, "seed": task.seed})
+    if task.randomize.on or group.family != "paper":
+        look = draw(task.randomize, look_rng(task.seed, group, task.index))
+        scene = with_look(scene, look, task.camera, "cloth" if group.family == "cubes" else "wood")
     sim = simulate(scene, task.physics, label_only=not task.want_unstable)
     if not (task.want_stable if sim.stable else task.want_unstable):
         return SceneOutcome(task.group, task.index, scene, sim, b"", None, time.perf_counter() - t0)
@@ -247,6 +307,19 @@ def make_scene(task: SceneTask) -> SceneOutcome:
         pic.mask_png() if task.mask else None,
         time.perf_counter() - t0,
     )
+
+
+def with_look(scene: Scene, look: dict[str, float], camera: Camera, style: str) -> Scene:
+    """``scene`` carrying its picture's look (``meta.look``: the family's ``style``, the camera it
+    is seen through and the drawn factors), scaled by the look's ``scale`` (blocks and positions
+    alike), so that the stored scene renders to its dataset picture on its own."""
+    k = look["scale"]
+    blocks = [
+        Block(tuple(k * v for v in b.size), tuple(k * v for v in b.position), b.orientation, b.color)  # type: ignore[arg-type]
+        for b in scene.blocks
+    ]
+    meta = {**scene.meta, "look": {"style": style, "camera": asdict(camera), **look}}
+    return Scene(blocks, meta)
 
 
 # --- running tasks in order -----------------------------------------------------------------
@@ -712,6 +785,7 @@ def _generate_group(
             config.physics,
             config.sampler,
             config.camera,
+            config.randomize,
             want_stable=not config.balanced or need_s > 0,
             want_unstable=not config.balanced or need_u > 0,
         )
@@ -757,7 +831,7 @@ def _count(start: int) -> Iterator[int]:
 
 def _split(rows: list[dict[str, Any]], seed: int, group: str) -> dict[str, str]:
     """Half train, half test, balanced by label within each half, fixed by the seed."""
-    rng = np.random.default_rng([seed, GROUPS.index(parse_group(group)), 7919])
+    rng = np.random.default_rng([seed, group_id(parse_group(group)), 7919])
     split: dict[str, str] = {}
     extra_to_train = True
     for label in (True, False):
@@ -828,6 +902,9 @@ def _index_rows(
                 "first_exceeded": sim["first_exceeded"],
                 "final_positions": json.dumps(sim["final_positions"]),
                 "final_orientations": json.dumps(sim["final_orientations"]),
+                "look": json.dumps(r["scene"]["meta"]["look"])
+                if "look" in r["scene"].get("meta", {})
+                else None,
                 "scene": json.dumps(r["scene"]),
             }
         )
@@ -878,6 +955,7 @@ def _index_schema(config: GenerateConfig) -> Any:
             ("first_exceeded", pa.list_(real)),
             ("final_positions", text),
             ("final_orientations", text),
+            ("look", text),
             ("scene", text),
         ]
     )
@@ -949,19 +1027,22 @@ def write_index(
 
 def _command_for(config: GenerateConfig, out: str | Path) -> str:
     parts = ["teeter", "generate", "--out", str(out)]
-    all_groups = tuple(g.name for g in GROUPS)
-    parts += ["--groups", "all" if config.groups == all_groups else ",".join(config.groups)]
+    families = {name: tuple(g.name for g in groups) for name, groups in FAMILIES.items()}
+    named = [name for name, groups in families.items() if groups == config.groups]
+    parts += ["--groups", named[0] if named else ",".join(config.groups)]
     parts += ["--per-group", str(config.per_group), "--size", str(config.size), "--seed", str(config.seed)]
     parts += ["--sampler", config.sampler, "--balance" if config.balanced else "--natural"]
+    if config.randomize != get_sampler(config.sampler).randomize:
+        parts += ["--randomize", config.randomize.spec()]
     cam = config.camera
     parts += ["--pitch", f"{cam.pitch:g}", "--yaw", f"{cam.yaw:g}", "--fov", f"{cam.fov:g}"]
-    parts += ["--framing", cam.framing] + (["--span", f"{cam.span:g}"] if cam.framing == "metric" else [])
+    parts += ["--framing", cam.framing] + (["--span", f"{cam.span:g}"] if cam.framing != "auto" else [])
     if config.mask:
         parts.append("--mask")
     if config.nudges != 1:
         parts += ["--nudges", str(config.nudges)]
     for flag, key in (("--size-sigma", "size_sigma"), ("--size-delta", "size_delta")):
-        if getattr(config.tower, key) != getattr(TowerParams(), key):
+        if hasattr(config.tower, key) and getattr(config.tower, key) != getattr(TowerParams(), key):
             parts += [flag, repr(getattr(config.tower, key))]
     return " ".join(parts)
 

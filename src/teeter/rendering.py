@@ -6,6 +6,12 @@ the picture (:mod:`teeter.camera` says how it is framed). So that the picture ca
 a key light from the side shades faces by their orientation, faces further from the camera are
 drawn a little darker (a fixed fade per metre of depth), and each block casts a shadow on the
 ground, drawn from its geometry (TinyRenderer's own shadow map gives moire stripes).
+
+A scene that carries a *look* (``meta.look``, written by :func:`teeter.dataset.generate` for the
+cube family and for randomized datasets; :mod:`teeter.randomize`) is drawn as the look says: its
+style (``wood``: as above; ``cloth``: painted blocks before a pale, wrinkled cloth, as in Lerer et
+al.'s photographs), its camera and the drawn light, paint, backdrop, camera, blur, noise, JPEG and
+crop. A scene without one is drawn exactly as before looks existed.
 """
 
 from __future__ import annotations
@@ -25,6 +31,7 @@ from ._bullet import pb
 from .camera import FAR, NEAR, Camera, matrices, to_pixels
 from .errors import TeeterError
 from .files import atomic_write
+from .randomize import NEUTRAL, post
 from .scenes import Scene
 
 DEFAULT_SIZE = 128
@@ -38,6 +45,14 @@ SHADOW = 0.62
 """Brightness of ground in a block's cast shadow, relative to lit ground."""
 GROUND_RGBA = (0.78, 0.78, 0.76, 1.0)
 BACKGROUND_RGBA = (0.88, 0.9, 0.93, 1.0)
+CLOTH_WALL = (0.72, 0.67, 0.63)
+CLOTH_FLOOR = (0.84, 0.79, 0.75)
+"""The cloth style's backdrop behind the tower and the floor under it (RGB 0..1): a pale, warm
+white cloth in soft light, as in the photographs."""
+CLOTH_HORIZON = 0.55
+"""Where the cloth's floor turns into its wall, as a fraction of the picture height from the top."""
+CLOTH_SHADOW = 0.93
+CLOTH_AMBIENT, CLOTH_DIFFUSE = 0.6, 0.5
 
 
 class RenderError(TeeterError, ValueError):
@@ -81,33 +96,119 @@ def wood_texture(size: int = 256) -> np.ndarray:
     return np.clip(shade[..., None] * base, 0, 255).astype(np.uint8)
 
 
-@lru_cache(maxsize=1)
-def _texture_path() -> str:
-    png = to_png(wood_texture())
-    path = Path(tempfile.gettempdir()) / f"teeter-wood-{hashlib.sha256(png).hexdigest()[:12]}.png"
+def paint_texture(size: int = 128) -> np.ndarray:
+    """Paint on wood: near white, a faint grain and darker margins (the block's colour multiplies it)."""
+    rng = np.random.default_rng(11)
+    v, u = np.mgrid[0:size, 0:size] / size
+    grain = 0.5 + 0.5 * np.sin(2 * math.pi * (9 * (u + 0.03 * np.sin(2 * math.pi * 2 * v))))
+    noise = rng.normal(0, 1, (size, size))
+    shade = 0.93 + 0.04 * grain + 0.015 * noise
+    edge = np.minimum.reduce([u, 1 - u, v, 1 - v])
+    shade *= 0.84 + 0.16 * np.clip(edge / 0.05, 0, 1)
+    return np.clip(np.repeat(shade[..., None], 3, axis=2) * 255, 0, 255).astype(np.uint8)
+
+
+def cloth_backdrop(size: int, look: dict) -> np.ndarray:
+    """The cloth style's background, H x W x 3 float in 0..1: a floor that turns into a wall at the
+    look's horizon, with soft folds (their pattern from ``backdrop_seed``, their depth from
+    ``backdrop_wrinkle``), tinted and brightened by the look."""
+    rng = np.random.default_rng(int(look.get("backdrop_seed", 0)) or 7)
+    v, u = np.mgrid[0:size, 0:size] / size
+    horizon = CLOTH_HORIZON + float(look.get("horizon", 0.0))
+    wall = 1 / (1 + np.exp((v - horizon) / 0.04))
+    folds = np.zeros((size, size))
+    for _ in range(7):
+        angle = rng.uniform(-0.6, 0.6) + (math.pi / 2 if rng.random() < 0.3 else 0.0)
+        freq, phase = rng.uniform(2.0, 7.0), rng.uniform(0, 2 * math.pi)
+        along = u * math.cos(angle) + v * math.sin(angle)
+        folds += np.sin(2 * math.pi * freq * along + phase + 0.8 * np.sin(2 * math.pi * 1.3 * (u - v)))
+    folds /= 7**0.5
+    depth = 0.035 * float(look.get("backdrop_wrinkle", 1.0)) * (0.35 + 0.65 * wall)
+    shade = 1 + depth * folds - 0.06 * (v - horizon) * wall
+    base = wall[..., None] * np.array(CLOTH_WALL) + (1 - wall[..., None]) * np.array(CLOTH_FLOOR)
+    tint = np.array([look.get(f"backdrop_{c}", 1.0) for c in "rgb"]) * float(look.get("backdrop_gain", 1.0))
+    return np.clip(base * shade[..., None] * tint, 0, 1)
+
+
+@lru_cache(maxsize=2)
+def _texture_path(kind: str = "wood") -> str:
+    png = to_png(wood_texture() if kind == "wood" else paint_texture())
+    path = Path(tempfile.gettempdir()) / f"teeter-{kind}-{hashlib.sha256(png).hexdigest()[:12]}.png"
     if not path.exists():
         atomic_write(path, png)
     return str(path)
 
 
+def _light(look: dict | None) -> tuple[float, float, float]:
+    """The key light's direction, turned by the look's azimuth and raised by its elevation."""
+    if not look:
+        return LIGHT_DIRECTION
+    x, y, z = LIGHT_DIRECTION
+    az = math.atan2(y, x) + math.radians(float(look.get("light_azimuth", 0.0)))
+    el = math.atan2(z, math.hypot(x, y)) + math.radians(float(look.get("light_elevation", 0.0)))
+    el = min(max(el, math.radians(10)), math.radians(85))
+    return (math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el))
+
+
+def _looked_camera(camera: Camera, look: dict) -> Camera:
+    """``camera`` moved by the look's pitch, field of view and distance (span), kept in range."""
+    from dataclasses import replace
+
+    return replace(
+        camera,
+        pitch=min(max(camera.pitch + float(look.get("pitch", 0.0)), 0.0), 89.0),
+        fov=min(max(camera.fov + float(look.get("fov", 0.0)), 5.0), 90.0),
+        span=min(max(camera.span * float(look.get("distance", 1.0)), 0.5), 50.0),
+    )
+
+
+def _rolled(view: list[float], degrees: float) -> list[float]:
+    """A view matrix turned by ``degrees`` about the camera's axis (a tilted horizon)."""
+    if not degrees:
+        return view
+    r = math.radians(degrees)
+    roll = np.eye(4)
+    roll[:2, :2] = [[math.cos(r), -math.sin(r)], [math.sin(r), math.cos(r)]]
+    m = roll @ np.array(view).reshape(4, 4).T
+    return [float(x) for x in m.T.reshape(-1)]
+
+
 def render(
-    scene: Scene, size: int = DEFAULT_SIZE, *, frame: Scene | None = None, camera: Camera = Camera()
+    scene: Scene, size: int = DEFAULT_SIZE, *, frame: Scene | None = None, camera: Camera | None = None
 ) -> Rendering:
     """Render ``scene`` at ``size`` x ``size`` pixels through ``camera``; the same call makes
     dataset images.
 
+    ``camera`` None takes the camera the scene's look records, else the default :class:`Camera`.
     ``frame`` places the camera for another scene instead (the tower at t = 0, say, when
     showing where its blocks ended up), so that two pictures share one viewpoint.
     """
     if size < 16 or size > 2048:
         raise RenderError(f"image `size` {size} px is out of range; use 16 to 2048")
+    look = scene.meta.get("look") if isinstance(scene.meta.get("look"), dict) else None
+    if camera is None:
+        camera = Camera(**look["camera"]) if look and "camera" in look else Camera()
+    if look:
+        look = {**NEUTRAL, **look}
+        camera = _looked_camera(camera, look)
+    cloth = bool(look) and look.get("style") == "cloth"
+    light = _light(look)
+    ambient, diffuse = (CLOTH_AMBIENT, CLOTH_DIFFUSE) if cloth else (AMBIENT, DIFFUSE)
+    if look:
+        ambient *= float(look["light_ambient"])
+        diffuse *= float(look["light_diffuse"])
+    ground_rgba, background = GROUND_RGBA, np.array(BACKGROUND_RGBA[:3])
+    if look and not cloth:
+        tint = np.array([look[f"backdrop_{c}"] for c in "rgb"]) * float(look["backdrop_gain"])
+        ground_rgba = (*np.clip(np.array(GROUND_RGBA[:3]) * tint, 0, 1), 1.0)
+        background = np.clip(background * tint, 0, 1)
     cid = pb.connect(pb.DIRECT)
     try:
-        tex = pb.loadTexture(_texture_path(), physicsClientId=cid)
+        tex = pb.loadTexture(_texture_path("paint" if cloth else "wood"), physicsClientId=cid)
         lo, hi = (frame or scene).bounds()
         span = float(max(hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2])) * 4 + 4 + camera.span
         ground_shape = pb.createVisualShape(
-            pb.GEOM_BOX, halfExtents=[span, span, 0.005], rgbaColor=GROUND_RGBA, physicsClientId=cid
+            pb.GEOM_BOX, halfExtents=[span, span, 0.005], rgbaColor=ground_rgba, physicsClientId=cid
         )
         ground = pb.createMultiBody(
             0,
@@ -122,9 +223,13 @@ def render(
             body = pb.createMultiBody(
                 0, -1, vis, basePosition=b.position, baseOrientation=b.orientation, physicsClientId=cid
             )
-            pb.changeVisualShape(body, -1, textureUniqueId=tex, rgbaColor=[1, 1, 1, 1], physicsClientId=cid)
+            pb.changeVisualShape(
+                body, -1, textureUniqueId=tex, rgbaColor=_paint(b.color, look), physicsClientId=cid
+            )
             bodies[body] = k
         view, proj = matrices(frame or scene, camera)
+        if look:
+            view = _rolled(view, float(look["roll"]))
         _, _, rgba, depth, seg = pb.getCameraImage(
             size,
             size,
@@ -132,9 +237,9 @@ def render(
             projectionMatrix=proj,
             renderer=pb.ER_TINY_RENDERER,
             shadow=0,
-            lightDirection=LIGHT_DIRECTION,
-            lightAmbientCoeff=AMBIENT,
-            lightDiffuseCoeff=DIFFUSE,
+            lightDirection=light,
+            lightAmbientCoeff=ambient,
+            lightDiffuseCoeff=diffuse,
             lightSpecularCoeff=SPECULAR,
             physicsClientId=cid,
         )
@@ -147,15 +252,32 @@ def render(
         mask[seg == body] = k
     rgb = rgba[..., :3].astype(np.float64)
     on_block = mask >= 0
-    distance = _eye_distance(np.asarray(depth, dtype=np.float64).reshape(size, size))
-    near = _nearest(frame or scene, view)
-    fade = np.clip(DEPTH_FADE * (distance - near), 0.0, MAX_FADE)
-    rgb[on_block] *= (1.0 - fade[on_block])[:, None]
-    shadow = _shadow_mask(scene, size, view, proj) & (seg == ground)
-    rgb[shadow] *= SHADOW
+    if not cloth:
+        distance = _eye_distance(np.asarray(depth, dtype=np.float64).reshape(size, size))
+        near = _nearest(frame or scene, view)
+        fade = np.clip(DEPTH_FADE * (distance - near), 0.0, MAX_FADE)
+        rgb[on_block] *= (1.0 - fade[on_block])[:, None]
+    shadow = _shadow_mask(scene, size, view, proj, light) & (seg == ground)
+    if cloth:
+        backdrop = cloth_backdrop(size, look) * 255  # type: ignore[arg-type]
+        rgb[~on_block] = backdrop[~on_block]
+        rgb[shadow] *= CLOTH_SHADOW
+    else:
+        rgb[shadow] *= SHADOW
     out = np.clip(np.rint(rgb), 0, 255).astype(np.uint8)
-    out[seg < 0] = (np.array(BACKGROUND_RGBA[:3]) * 255).astype(np.uint8)
+    if not cloth:
+        out[seg < 0] = (background * 255).astype(np.uint8)
+    if look:
+        out, mask = post(out, look, mask)
     return Rendering(out, mask)
+
+
+def _paint(color: tuple[float, float, float] | None, look: dict | None) -> list[float]:
+    """A block's rgbaColor: its paint (white for plain wood) times the look's paint jitter."""
+    base = np.array(color if color is not None else (1.0, 1.0, 1.0))
+    if look:
+        base = base * np.array([look[f"paint_{c}"] for c in "rgb"]) * float(look["paint_gain"])
+    return [*np.clip(base, 0, 1).tolist(), 1.0]
 
 
 def _eye_distance(depth: np.ndarray) -> np.ndarray:
@@ -171,13 +293,19 @@ def _nearest(scene: Scene, view: list[float]) -> float:
     return float((-(pts @ m.T)[:, 2]).min())
 
 
-def _shadow_mask(scene: Scene, size: int, view: list[float], proj: list[float]) -> np.ndarray:
+def _shadow_mask(
+    scene: Scene,
+    size: int,
+    view: list[float],
+    proj: list[float],
+    light_direction: tuple[float, float, float] = LIGHT_DIRECTION,
+) -> np.ndarray:
     """Pixels where the ground lies in some block's shadow: each box's corners projected along
     the key light onto z = 0, their convex hull drawn into the picture (True inside)."""
     from PIL import ImageDraw
     from scipy.spatial import ConvexHull, QhullError
 
-    light = np.asarray(LIGHT_DIRECTION, dtype=float)
+    light = np.asarray(light_direction, dtype=float)
     canvas = Image.new("L", (size, size), 0)
     draw = ImageDraw.Draw(canvas)
     for b in scene.blocks:

@@ -6,6 +6,13 @@ picture per scene made by the same :func:`teeter.rendering.render` call that
 :func:`teeter.dataset.generate` makes, and a card that records the re-render and its source.
 A rerun with the same arguments resumes (pictures already there are kept); DIR2 never replaces a
 dataset made otherwise.
+
+``randomize`` draws every scene's look again under another domain-randomization setting
+(:mod:`teeter.randomize`) from the same per-candidate picture streams, so the same towers and
+labels are seen under other pictures: how the randomization ablation of docs/real.md is made.
+The ``size`` factor stays the source's whatever is asked, since it shaped the towers Bullet
+labelled. The scenes in the new index carry their new looks (and camera), so ``teeter scene``
+and ``teeter render`` of one give its new picture.
 """
 
 from __future__ import annotations
@@ -22,8 +29,9 @@ from . import __version__
 from .camera import Camera
 from .dataset import DatasetError, is_url, load_card, read_file, sha256
 from .files import atomic_path, atomic_write, checksum
+from .randomize import Randomize, draw, from_record
 from .rendering import RenderError, render
-from .scenes import scene_from_dict
+from .scenes import look_rng, parse_group, scene_from_dict
 
 LEGACY_CAMERA = {"pitch": 12.0, "yaw": 0.0, "fov": 30.0, "framing": "auto"}
 """The camera of datasets made before the camera was a parameter (teeter 0.1)."""
@@ -35,6 +43,28 @@ def _job(job: tuple[str, int, Camera, bool]) -> tuple[bytes, bytes | None]:
     return pic.png(), (pic.mask_png() if mask else None)
 
 
+def relook(scene_json: str, camera: Camera, randomize: Randomize | None) -> str:
+    """A stored scene with its look seen through ``camera`` and, with ``randomize``, drawn again
+    from its candidate's picture stream (its scale, the geometry, kept); a scene without a look
+    is left as it is unless ``randomize`` is given."""
+    data = json.loads(scene_json)
+    meta = data.get("meta", {})
+    look = meta.get("look")
+    if look is None and randomize is None:
+        return scene_json
+    look = dict(look or {"style": "wood"})
+    if randomize is not None:
+        group = parse_group(meta["group"])
+        fresh = draw(randomize, look_rng(int(meta["seed"]), group, int(meta["index"])))
+        look = {"style": look["style"], **fresh, "scale": look.get("scale", 1.0)}
+    look = {
+        "style": look["style"],
+        "camera": asdict(camera),
+        **{k: v for k, v in look.items() if k not in ("style", "camera")},
+    }
+    return json.dumps({**data, "meta": {**meta, "look": look}})
+
+
 def rerender(
     source: str | Path,
     out: str | Path,
@@ -44,10 +74,13 @@ def rerender(
     workers: int | None = None,
     progress: bool = True,
     command: str | None = None,
+    randomize: Randomize | None = None,
 ) -> Path:
     """Write the dataset ``source`` re-rendered at ``size`` px through ``camera`` (each defaults to
-    the source's) into the folder ``out``; return the path of its index."""
+    the source's), its looks drawn again under ``randomize`` when given, into the folder ``out``;
+    return the path of its index."""
     import io
+    from dataclasses import replace
 
     import pyarrow.parquet as pq
     from tqdm.auto import tqdm
@@ -69,7 +102,11 @@ def rerender(
     index_bytes = read_file(source, "index.parquet")
     if out.exists() and not out.is_dir():
         raise DatasetError(f"`out` {out} is a file; a re-render goes to a new folder")
+    if randomize is not None:
+        randomize = replace(randomize, size=from_record(params.get("randomize")).size)
     claim = {"source": str(source), "size": size, "camera": asdict(camera)}
+    if randomize is not None:
+        claim["randomize"] = asdict(randomize)
     claim_path = out / "work" / "rerender.json"
     if claim_path.exists():
         if json.loads(claim_path.read_text()) != claim:
@@ -81,6 +118,7 @@ def rerender(
     else:
         atomic_write(claim_path, (json.dumps(claim, indent=2) + "\n").encode())
     table = pq.read_table(io.BytesIO(index_bytes), columns=["image", "mask", "scene"]).to_pydict()
+    table["scene"] = [relook(sc, camera, randomize) for sc in table["scene"]]
     todo = [
         (image, mask, scene)
         for image, mask, scene in zip(table["image"], table["mask"], table["scene"], strict=True)
@@ -107,16 +145,22 @@ def rerender(
         "name": out.name,
         "made_by": f"teeter {__version__}",
         "command": command or f"teeter render {source} --out {out} --size {size}",
-        "parameters": {**params, "size": size, "camera": asdict(camera)},
+        "parameters": {
+            **params,
+            "size": size,
+            "camera": asdict(camera),
+            **({"randomize": asdict(randomize)} if randomize is not None else {}),
+        },
         "rerendered_from": {
             "source": str(source),
             "command": card.get("command"),
             "size": params["size"],
             "camera": params.get("camera", LEGACY_CAMERA),
+            "randomize": params.get("randomize"),
         },
         "seconds_last_run": round(time.time() - started, 1),
     }
-    index = _with_digests(pq.read_table(io.BytesIO(index_bytes)), out)
+    index = _with_digests(_with_scenes(pq.read_table(io.BytesIO(index_bytes)), table["scene"]), out)
     with atomic_path(out / "index.parquet") as tmp:
         with pq.ParquetWriter(tmp, index.schema) as writer:
             for part in _group_runs(index):
@@ -124,6 +168,24 @@ def rerender(
         new_card["checksums"] = {"index.parquet": checksum(tmp)}
     atomic_write(out / "dataset.json", (json.dumps(new_card, indent=2) + "\n").encode())
     return out / "index.parquet"
+
+
+def _with_scenes(index: Any, scenes: list[str]) -> Any:
+    """The index with its ``scene`` column (and ``look``, the scene's look) replaced by ``scenes``."""
+    import pyarrow as pa
+
+    found = [json.loads(sc).get("meta", {}).get("look") for sc in scenes]
+    looks = [None if look is None else json.dumps(look) for look in found]
+    if "look" not in index.column_names:
+        if all(look is None for look in looks):
+            return index
+        index = index.add_column(
+            index.schema.get_field_index("scene"), "look", pa.array(looks, pa.large_string())
+        )
+    for name, values in (("scene", scenes), ("look", looks)):
+        field = index.schema.field(name)
+        index = index.set_column(index.schema.get_field_index(name), field, pa.array(values, field.type))
+    return index
 
 
 def _with_digests(index: Any, out: Path) -> Any:

@@ -4,8 +4,10 @@
 stacked bottom-up within a square column, each placed so that it alone would not fall off its
 support, with no per-group tuning; its stable rate is whatever the process gives. ``calibrated`` is
 teeter's earlier sampler, with a per-group reach chosen so that about half the towers stand.
-Both are documented in docs/generation.md; :data:`SAMPLERS` maps each name to its function, its
-parameter record and whether datasets balance its labels by default.
+Both are documented in docs/generation.md. ``cubes`` draws the cube family (2-4 painted cubes
+stacked with random offsets, after Lerer, Gross & Fergus 2016; docs/real.md). :data:`SAMPLERS`
+maps each name to its function, its parameter record, the group family it draws, whether
+datasets balance its labels by default, and its default camera and randomization.
 """
 
 from __future__ import annotations
@@ -17,7 +19,9 @@ from typing import Any
 
 import numpy as np
 
+from .camera import Camera
 from .errors import TeeterError
+from .randomize import FULL, NONE, Randomize
 from .scenes import CONTACT_TOL, UNI_SIZE, Block, Group, Scene
 
 
@@ -221,6 +225,65 @@ def sample_paper(group: Group, rng: np.random.Generator, params: PaperParams = P
     return Scene(blocks, {"group": group.name})
 
 
+# --- cubes: Lerer, Gross & Fergus 2016's towers of painted cubes ----------------------------
+
+PALETTE: dict[str, tuple[float, float, float]] = {
+    "red": (0.62, 0.06, 0.07),
+    "green": (0.14, 0.40, 0.20),
+    "blue": (0.12, 0.22, 0.55),
+    "yellow": (0.85, 0.78, 0.22),
+}
+"""The four paints of the cubes (albedo, RGB 0..1), stored per block in the scene record."""
+
+
+@dataclass(frozen=True)
+class CubeParams:
+    """Knobs of the cube sampler (docs/real.md).
+
+    ``side`` is the cube's edge (m); ``offset`` the largest shift of a cube's centre from the
+    centre of the cube below, along x and along y, in edges; ``p_loose`` the chance of one loose
+    cube lying on the floor beside the tower.
+    """
+
+    side: float = 0.1
+    offset: float | None = None
+    """None takes CUBE_OFFSET[n_blocks], so that about half the towers of each size stand."""
+    p_loose: float = 0.25
+
+
+CUBE_OFFSET: dict[int, float] = {2: 0.7, 3: 0.6, 4: 0.5}
+"""Default offset per tower height: 2 cubes stand when both shifts are under half an edge,
+(0.5 / 0.7)^2 = 51% of the time; 3 and 4 cubes stood in 47% and 40% of 30 towers each at 0.6
+and 0.5 (docs/real.md), so balancing the labels by rejection wastes few simulations."""
+
+
+def sample_cubes(group: Group, rng: np.random.Generator, params: CubeParams = CubeParams()) -> Scene:
+    """A column of ``group.n_blocks`` equal cubes, each set on the one below with a random
+    horizontal offset (uniform within +-``offset`` edges in x and y, by default per tower
+    height), each painted one of the four colours (no colour twice in a tower, as in the
+    photographs); with chance ``p_loose`` one more
+    cube lies on the floor 1.6 to 3 edges to the side. Cubes are axis-aligned and touch face to
+    face, so a cube is stable on its own exactly when its centre is over the one below; whether
+    the tower stands is Bullet's verdict."""
+    a = params.side
+    offset = params.offset if params.offset is not None else CUBE_OFFSET.get(group.n_blocks, 0.5)
+    colours = [PALETTE[c] for c in np.array(list(PALETTE))[rng.permutation(len(PALETTE))]]
+    blocks: list[Block] = []
+    x = y = 0.0
+    for i in range(group.n_blocks):
+        if i:
+            x += float(rng.uniform(-offset, offset)) * a
+            y += float(rng.uniform(-offset, offset)) * a
+        blocks.append(Block((a, a, a), (x, y, a / 2 + i * a), color=colours[i % len(colours)]))
+    if rng.random() < params.p_loose:
+        side = 1.0 if rng.random() < 0.5 else -1.0
+        lx = side * float(rng.uniform(1.6, 3.0)) * a
+        ly = float(rng.uniform(-1.5, 1.5)) * a
+        paint = list(PALETTE.values())[int(rng.integers(len(PALETTE)))]
+        blocks.append(Block((a, a, a), (lx, ly, a / 2), color=paint))
+    return Scene(blocks, {"group": group.name})
+
+
 # --- what a sampler made -------------------------------------------------------------------
 
 
@@ -256,21 +319,41 @@ def tower_structure(scene: Scene) -> dict[str, Any]:
 
 @dataclass(frozen=True)
 class Sampler:
-    """A named tower sampler: its function, its parameter record and its default balance."""
+    """A named tower sampler: its function, its parameter record, the group family it draws and
+    its defaults (balance, camera, randomization)."""
 
     name: str
     sample: Callable[[Group, np.random.Generator, Any], Scene]
     params: type
     balanced: bool
     """Whether datasets reject candidates to 50/50 by default (``--balance`` / ``--natural``)."""
+    family: str = "paper"
+    """The :attr:`teeter.scenes.Group.family` of the groups it draws."""
+    camera: Camera = Camera()
+    randomize: Randomize = NONE
+    """Domain randomization on by default (the cube family's pictures are meant to be varied)."""
 
+
+CUBE_CAMERA = Camera(pitch=8.0, fov=30.0, framing="ground", span=0.8)
+"""A camera slightly above a tower of 10 cm cubes, about 0.8 m across the picture (docs/real.md)."""
 
 SAMPLERS: dict[str, Sampler] = {
     "paper": Sampler("paper", sample_paper, PaperParams, balanced=False),
     "calibrated": Sampler("calibrated", sample_calibrated, TowerParams, balanced=True),
+    "cubes": Sampler(
+        "cubes", sample_cubes, CubeParams, balanced=True, family="cubes", camera=CUBE_CAMERA, randomize=FULL
+    ),
 }
 DEFAULT_SAMPLER = "paper"
 """The paper's own process: teeter generate and teeter reproduce use it unless told otherwise."""
+
+
+def sampler_for(groups: tuple[str, ...] | list[str]) -> str:
+    """The default sampler of a list of groups: ``cubes`` for the cube family, else the paper's."""
+    from .scenes import parse_group
+
+    families = {parse_group(g).family for g in groups}
+    return "cubes" if families == {"cubes"} else DEFAULT_SAMPLER
 
 
 def get_sampler(name: str) -> Sampler:

@@ -48,6 +48,8 @@ class Block:
     size: tuple[float, float, float]
     position: tuple[float, float, float]
     orientation: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)
+    color: tuple[float, float, float] | None = None
+    """The block's paint as RGB in 0..1 (the cube family's); None: the paper's plain wood."""
 
     def rotation(self) -> np.ndarray:
         """3x3 rotation matrix whose columns are the block's axes in the world frame."""
@@ -80,7 +82,10 @@ class Scene:
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {
-            "blocks": [{k: [float(v) for v in vals] for k, vals in asdict(b).items()} for b in self.blocks]
+            "blocks": [
+                {k: [float(v) for v in vals] for k, vals in asdict(b).items() if vals is not None}
+                for b in self.blocks
+            ]
         }
         if self.meta:
             out["meta"] = self.meta
@@ -92,7 +97,7 @@ class Scene:
     def moved_to(self, positions: list[list[float]], orientations: list[list[float]]) -> Scene:
         """The same blocks at other poses (a simulation's final state, say)."""
         blocks = [
-            Block(b.size, tuple(p), tuple(q))  # type: ignore[arg-type]
+            Block(b.size, tuple(p), tuple(q), b.color)  # type: ignore[arg-type]
             for b, p, q in zip(self.blocks, positions, orientations)
         ]
         return Scene(blocks, dict(self.meta))
@@ -105,14 +110,18 @@ class Scene:
 
 @dataclass(frozen=True)
 class Group:
-    """One of the paper's scene groups, e.g. ``10B-2D-Uni``."""
+    """A scene group: one of the paper's 16 (``10B-2D-Uni``) or of another family (``3C``, a
+    tower of 3 cubes)."""
 
     n_blocks: int
     depth: str
     sizes: str
+    family: str = "paper"
 
     @property
     def name(self) -> str:
+        if self.family == "cubes":
+            return f"{self.n_blocks}C"
         return f"{self.n_blocks}B-{self.depth}-{self.sizes}"
 
     def __str__(self) -> str:
@@ -121,25 +130,47 @@ class Group:
 
 GROUPS: tuple[Group, ...] = tuple(Group(n, d, s) for n in BLOCK_COUNTS for d in DEPTHS for s in SIZINGS)
 GROUP_NAMES: tuple[str, ...] = tuple(g.name for g in GROUPS)
+"""The paper's 16 groups (``all``)."""
+CUBE_COUNTS = (2, 3, 4)
+CUBE_GROUPS: tuple[Group, ...] = tuple(Group(n, "3D", "Uni", "cubes") for n in CUBE_COUNTS)
+"""The cube family (``cubes``): towers of 2, 3 or 4 equal painted cubes, as in Lerer et al. 2016's
+real photographs (docs/real.md)."""
+FAMILIES: dict[str, tuple[Group, ...]] = {"all": GROUPS, "cubes": CUBE_GROUPS}
+"""Group families by the name ``--groups`` takes: ``all`` is the paper's 16 groups."""
+ALL_GROUPS: tuple[Group, ...] = GROUPS + CUBE_GROUPS
 
 
 def parse_group(name: str) -> Group:
     """The group called ``name``; a SceneError listing the valid names otherwise."""
-    for g in GROUPS:
+    for g in ALL_GROUPS:
         if g.name == name.strip():
             return g
-    raise SceneError(f"unknown scene group {name!r}; valid groups: {', '.join(GROUP_NAMES)}")
+    raise SceneError(f"unknown scene group {name!r}; valid groups: {_valid()}")
+
+
+def _valid() -> str:
+    return f"{', '.join(g.name for g in ALL_GROUPS)}, or a family: {', '.join(FAMILIES)}"
 
 
 def parse_groups(spec: str | list[str] | None) -> list[Group]:
-    """``all`` (or None), a comma-separated string or a list of group names."""
-    if spec is None or spec == "all" or spec == ["all"]:
+    """A family name (``all``, the paper's 16, or ``cubes``; None is ``all``), a comma-separated
+    string or a list of group names (a family's name among them stands for its groups)."""
+    if spec is None:
         return list(GROUPS)
     names = spec.split(",") if isinstance(spec, str) else list(spec)
-    groups = [parse_group(n) for n in names if n.strip()]
+    groups = [g for n in names if n.strip() for g in FAMILIES.get(n.strip()) or (parse_group(n),)]
     if not groups:
-        raise SceneError(f"no scene group given; valid groups: all, {', '.join(GROUP_NAMES)}")
+        raise SceneError(f"no scene group given; valid groups: {_valid()}")
     return list(dict.fromkeys(groups))
+
+
+def group_id(group: Group) -> int:
+    """A fixed number per group, for seeding its random streams (hash() is salted per process)."""
+    if group in GROUPS:
+        return GROUPS.index(group)
+    if group in CUBE_GROUPS:
+        return 2000 + group.n_blocks
+    return 1000 + 4 * group.n_blocks + 2 * DEPTHS.index(group.depth) + SIZINGS.index(group.sizes)
 
 
 # --- geometry -------------------------------------------------------------------------------
@@ -277,7 +308,10 @@ def scene_from_dict(data: Any, *, check: bool = True) -> Scene:
             quat = _numbers({"orientation": [0, 0, 0, 1], **raw}, "orientation", 4, i)
         except KeyError as e:
             raise SceneError(f"block {i}: missing {e.args[0]!r}") from None
-        blocks.append(Block(size, pos, quat))  # type: ignore[arg-type]
+        color = _numbers(raw, "color", 3, i) if "color" in raw else None
+        if color is not None and not all(0 <= c <= 1 for c in color):
+            raise SceneError(f"block {i}: color {list(color)} must be 3 numbers from 0 to 1 (RGB)")
+        blocks.append(Block(size, pos, quat, color))  # type: ignore[arg-type]
     meta = data.get("meta") if isinstance(data.get("meta"), dict) else {}
     scene = Scene(blocks, meta)
     if check:
@@ -325,8 +359,14 @@ def load_scene(path: str | Path) -> Scene:
 
 def block_rng(seed: int, group: Group, index: int) -> np.random.Generator:
     """The random stream of one candidate scene, derived from (seed, group, index) alone."""
-    if group in GROUPS:
-        gid = GROUPS.index(group)
-    else:  # a group of the caller's own: a fixed id (hash() is salted per process)
-        gid = 1000 + 4 * group.n_blocks + 2 * DEPTHS.index(group.depth) + SIZINGS.index(group.sizes)
-    return np.random.default_rng([seed, gid, index])
+    return np.random.default_rng([seed, group_id(group), index])
+
+
+LOOK_STREAM = 104729
+"""Marks the stream of a candidate's picture draws (:func:`look_rng`)."""
+
+
+def look_rng(seed: int, group: Group, index: int) -> np.random.Generator:
+    """The random stream of one candidate's picture (its domain randomization), apart from its
+    tower's, so turning a factor on or off changes no tower and no label."""
+    return np.random.default_rng([seed, group_id(group), index, LOOK_STREAM])
