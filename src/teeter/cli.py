@@ -489,6 +489,10 @@ def cmd_models(args: argparse.Namespace) -> int:
         lo, hi = a["ci95"]
         how = "ImageNet start" if e.pretrained else "from scratch"
         acc = f"{100 * a['accuracy']:.1f}% ({100 * lo:.1f}-{100 * hi:.1f}, n={a['n']})"
+        if a.get("photos"):
+            ph = a["photos"]
+            lo, hi = ph["ci95"]
+            acc += f"; photos {100 * ph['accuracy']:.1f}% ({100 * lo:.1f}-{100 * hi:.1f}, n={ph['n']})"
         rows.append((e.name, e.model, str(e.size), how, acc, e.trained_on))
     widths = [max(len(r[i]) for r in (head, *rows)) for i in range(len(head) - 1)]
     for r in (head, *rows):
@@ -544,9 +548,34 @@ def cmd_experiment_real(args: argparse.Namespace) -> int:
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
-    from .experiments import reproduce
+    from .experiments import SHARED_PHOTOS, reproduce, reproduce_photo
 
-    res = reproduce(
+    if getattr(args, "preset", None) == "photo":
+        if args.pretrained or not isinstance(args.sampler, Default) or args.balanced is not None:
+            raise UsageError(
+                "--preset photo trains from scratch on the cube family; it takes no "
+                "--pretrained, --sampler, --balance or --natural"
+            )
+        res = reproduce_photo(
+            args.out,
+            args.photos or SHARED_PHOTOS,
+            **given(args, "device"),
+            workers=args.workers,
+            progress=not args.quiet,
+            command=_command_line(args),
+        )
+    else:
+        if args.photos:
+            raise UsageError("--photos is for --preset photo")
+        res = _reproduce_paper(args, reproduce)
+    print("\n".join(res["overview"]))
+    for name in ("report.md", "report.html", "results.json"):
+        print(Path(args.out) / name)
+    return 0
+
+
+def _reproduce_paper(args: argparse.Namespace, reproduce: Callable[..., Any]) -> Any:
+    return reproduce(
         args.out,
         **{"preset_name" if k == "preset" else k: v for k, v in given(args, "preset", "device").items()},
         **given(args, "sampler"),
@@ -556,10 +585,6 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         progress=not args.quiet,
         command=_command_line(args),
     )
-    print("\n".join(res["overview"]))
-    for name in ("report.md", "report.html", "results.json"):
-        print(Path(args.out) / name)
-    return 0
 
 
 def cmd_score(args: argparse.Namespace) -> int:
@@ -1050,7 +1075,16 @@ def build_parser() -> argparse.ArgumentParser:
     u = sub.add_parser("reproduce", help="generate data, run the three experiments, write the report")
     rp = functools.partial(Default, "experiments", "reproduce")
     u.add_argument(
-        "--preset", choices=("quick", "paper"), default=rp("preset_name"), help="default %(default)s"
+        "--preset",
+        choices=("quick", "paper", "photo"),
+        default=rp("preset_name"),
+        help="quick or paper: the paper's experiments; photo: the cube family, the photo model and "
+        "its score on real photos (docs/real.md) (default %(default)s)",
+    )
+    u.add_argument(
+        "--photos",
+        default=None,
+        help="--preset photo: the photo folder to score on (default ../shared/real/lerer-photos)",
     )
     u.add_argument("--out", required=True, help="output folder (rerun to resume)")
     u.add_argument("--device", default=rp("device"), help="default %(default)s")

@@ -28,6 +28,7 @@ from . import __version__, paper, results
 from .dataset import GenerateConfig, load_card, load_index
 from .models import DEFAULT_MODEL
 from .results import SHOWN, Shown, cell, write_json
+from .samplers import DEFAULT_SAMPLER
 from .scenes import GROUP_NAMES
 from .training import TrainConfig, TrainError, refuse_other_run, train_and_evaluate
 
@@ -352,7 +353,7 @@ class Preset:
     groups: tuple[str, ...] | None = None
     """Scene groups to generate (None: all 16)."""
     notes: str = ""
-    sampler: str = GenerateConfig.sampler
+    sampler: str = DEFAULT_SAMPLER
     """Tower sampler of the generated data (teeter.samplers.SAMPLERS): the paper's by default."""
     balanced: bool | None = None
     """None: the sampler's own default (natural rates for paper, 50/50 for calibrated)."""
@@ -414,7 +415,127 @@ def preset(name: str, gpu: bool) -> Preset:
             pilot_max_train_per_group=200,
             notes="paper-size data, the CPU default model",
         )
-    raise TrainError(f"unknown preset {name!r}; choose quick or paper")
+    raise TrainError(f"unknown preset {name!r}; choose quick, paper or photo")
+
+
+SHARED_PHOTOS = "../shared/real/lerer-photos"
+"""The shared photo folder, relative to the project's root (its README: never copy it in)."""
+
+
+@dataclass(frozen=True)
+class PhotoPreset:
+    """How the shipped ``photo`` checkpoint is made (docs/real.md): randomized cube renders, a
+    towernet from scratch with the recipe chosen on a rendered validation split, then the photos."""
+
+    name: str = "photo"
+    per_group: int = 700
+    render_size: int = 96
+    nudges: int = 0
+    seed: int = 0
+    model: str = DEFAULT_MODEL
+    size: int = 64
+    epochs: int = 20
+    lr: float | None = None
+    """None: the model's default."""
+    notes: str = "3 x 700 randomized cube towers at 96 px, towernet from scratch at 64 px"
+
+    def generate_config(self) -> GenerateConfig:
+        from .scenes import CUBE_GROUPS
+
+        return GenerateConfig(
+            groups=tuple(g.name for g in CUBE_GROUPS),
+            per_group=self.per_group,
+            size=self.render_size,
+            nudges=self.nudges,
+            seed=self.seed,
+        )
+
+    def train_config(self, data: str | Path, out: str | Path, device: str = "auto") -> TrainConfig:
+        return TrainConfig(
+            data=str(data),
+            out=str(out),
+            model=self.model,
+            size=self.size,
+            epochs=self.epochs,
+            lr=self.lr,
+            seed=self.seed,
+            device=device,
+        )
+
+    def commands(self, data: str = "DATA", run: str = "RUN") -> list[str]:
+        """The commands that make the data and retrain the checkpoint from scratch."""
+        train = f"teeter train --data {data} --out {run} --epochs {self.epochs} --size {self.size}"
+        if self.lr is not None:
+            train += f" --lr {self.lr:g}"
+        return [
+            f"teeter generate --out {data} --groups cubes --per-group {self.per_group} "
+            f"--size {self.render_size} --nudges {self.nudges}",
+            train,
+        ]
+
+
+def reproduce_photo(
+    out: str | Path,
+    photos: str | Path = SHARED_PHOTOS,
+    *,
+    preset: PhotoPreset = PhotoPreset(),
+    device: str = "auto",
+    workers: int | None = None,
+    progress: bool = True,
+    command: str | None = None,
+) -> dict[str, Any]:
+    """Generate the cube data, train ``photo`` from scratch and score it once on ``photos``:
+    OUT/data-cubes-96px, OUT/photo (the run), and in OUT the photo report of
+    :func:`teeter.real.evaluate_photos` (results.json, report.md, report.html, predictions.csv,
+    galleries) with the run's record added to results.json (``preset``, ``rendered_test``,
+    ``runs``, ``overview``). The photo folder is checked before anything is made; a rerun resumes."""
+    from .dataset import generate
+    from .files import writable_folder
+    from .real import evaluate_photos, load_photos
+
+    load_photos(photos)
+    out = writable_folder(out)
+    earlier = _earlier_runs(out)
+    started = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    t0 = time.time()
+    data = out / f"data-cubes-{preset.render_size}px"
+    generate(data, preset.generate_config(), workers=workers, progress=progress)
+    t_data = time.time() - t0
+    cfg = preset.train_config(data, out / "photo", device)
+    ev = train_and_evaluate(cfg, resume=(out / "photo" / "config.json").exists(), progress=progress)
+    command = command or f"teeter reproduce --preset photo --out {out} --photos {photos}"
+    res = evaluate_photos(out / "photo", photos, out, command=command)
+    runs = [
+        *earlier,
+        {
+            "started": started,
+            "seconds": round(time.time() - t0, 1),
+            "data_seconds": round(t_data, 1),
+            "machine": _machine(),
+            "command": command,
+            "teeter": __version__,
+        },
+    ]
+    pooled = ev["pooled"]
+    lines = [
+        f"photo preset: {preset.notes}; {pooled['n']} rendered test towers: "
+        f"{100 * pooled['accuracy']:.1f}% (best epoch {ev.get('best_epoch')}, validation "
+        f"{100 * ev['best_val_accuracy']:.1f}%)",
+        f"on the {res['n']} photos of {photos}: {100 * res['accuracy']:.1f}% "
+        f"(Wilson 95% CI {100 * res['ci95'][0]:.1f}-{100 * res['ci95'][1]:.1f}); "
+        + ", ".join(
+            f"{name} {100 * j['accuracy']:.1f}%" for name, j in res["judges"].items() if name != "model"
+        ),
+    ]
+    res.update(
+        preset=asdict(preset),
+        rendered_test={k: pooled[k] for k in ("accuracy", "n", "ci95", "roc_auc")},
+        best_val_accuracy=ev["best_val_accuracy"],
+        runs=runs,
+        overview=lines,
+    )
+    write_json(out / "results.json", res)
+    return res
 
 
 QUICK_PER_GROUP = 80
@@ -456,6 +577,8 @@ def reproduce(
     from .dataset import generate
     from .files import writable_folder
 
+    if preset_name == "photo":
+        return reproduce_photo(out, device=device, workers=workers, progress=progress, command=command)
     out = writable_folder(out)
     gpu = torch.cuda.is_available() and device in ("auto", "cuda")
     ps = preset_name if isinstance(preset_name, Preset) else preset(preset_name, gpu)

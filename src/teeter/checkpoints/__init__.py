@@ -120,10 +120,13 @@ def ship(
     commands: list[str] | tuple[str, ...],
     notes: str = "",
     registry: str | Path | None = None,
+    photos: dict[str, Any] | None = None,
 ) -> Shipped:
     """Add a finished run (its best.pt and eval.json) to a registry as ``name``, replacing an entry
     of that name: the weights are copied to ``<name>.pt`` and the listing records the test accuracy
-    the run measured, what it was trained on and ``commands``, the exact commands that retrain it."""
+    the run measured, what it was trained on and ``commands``, the exact commands that retrain it.
+    ``photos`` (``accuracy``, ``n``, ``ci95``, ``measured``: a score on real photographs, as
+    :func:`teeter.real.evaluate_photos` measures it) is kept beside the test accuracy."""
     import torch
 
     from .. import versions
@@ -162,6 +165,7 @@ def ship(
                 f"for choosing the checkpoint; best epoch {ev['best_epoch']} by validation accuracy); "
                 "Wilson 95% CI"
             ),
+            **({"photos": photos} if photos else {}),
         },
         commands=tuple(commands),
         train_seconds=ev.get("train_seconds"),
