@@ -23,8 +23,7 @@ from typing import Any
 
 RECIPES: dict[str, dict[str, Any]] = {
     "64px-20ep": {"size": 64, "epochs": 20},
-    "64px-40ep-lr1e-3": {"size": 64, "epochs": 40, "lr": 1e-3},
-    "96px-20ep": {"size": 96, "epochs": 20},
+    "64px-20ep-wd1e-3": {"size": 64, "epochs": 20, "weight_decay": 1e-3},
 }
 """The recipes tried, each over the TrainConfig defaults (towernet, from scratch, mirror, seed 0)."""
 

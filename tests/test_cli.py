@@ -42,7 +42,11 @@ def test_every_library_default_the_cli_shows_exists_and_none_is_restated() -> No
     assert str(args.size) == str(GenerateConfig.__dataclass_fields__["size"].default)
     args = cli.build_parser().parse_args(["reproduce", "--out", "o"])
     assert cli.given(args, "sampler") == {} and args.balanced is None
-    assert str(args.sampler) == GenerateConfig.__dataclass_fields__["sampler"].default
+    from teeter.experiments import Preset
+    from teeter.samplers import DEFAULT_SAMPLER
+
+    assert str(args.sampler) == Preset.__dataclass_fields__["sampler"].default == DEFAULT_SAMPLER
+    assert GenerateConfig().sampler == DEFAULT_SAMPLER  # the paper's groups' own (None: by the groups)
     args = cli.build_parser().parse_args(["reproduce", "--out", "o", "--sampler", "calibrated", "--natural"])
     assert cli.given(args, "sampler") == {"sampler": "calibrated"} and args.balanced is False
 
