@@ -68,7 +68,7 @@ def main() -> None:
     recipes = {
         name: run(args.data, work / name, RECIPES[name], args.photos) for name in args.recipes.split(",")
     }
-    chosen = max(recipes, key=lambda n: recipes[n]["val_accuracy"])
+    chosen = max(recipes, key=lambda n: recipes[n]["val_accuracy"])  # a tie goes to the first listed
     ablation = {"all": recipes[chosen]}
     for item in args.ablation:
         spec, _, folder = item.partition("=")

@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import io
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
@@ -245,7 +245,3 @@ def post(rgb: np.ndarray, look: dict[str, Any], mask: np.ndarray | None = None) 
         out = np.asarray(Image.open(io.BytesIO(buf.getvalue())).convert("RGB"))
     return np.ascontiguousarray(out), mask
 
-
-def record(randomize: Randomize) -> dict[str, float]:
-    """The setting as the card and ``identity()`` record it."""
-    return asdict(randomize)
