@@ -176,7 +176,9 @@ def test_listing_the_models_loads_no_torch(registry: Path) -> None:
 def test_the_package_ships_its_listed_checkpoints_small_and_loadable() -> None:
     tomllib = pytest.importorskip("tomllib")
     table = shipped(registry_folder(Path(cli.__file__).parent / "checkpoints"))
-    assert "paper" in table
+    assert "paper" in table and "photo" in table
+    photos = table["photo"].accuracy["photos"]
+    assert photos["n"] == 100 and photos["ci95"][0] < photos["accuracy"] < photos["ci95"][1]
     total = 0
     for name, entry in table.items():
         assert resolve_model(name, registry=entry.folder) == entry.path  # sha256 matches

@@ -77,16 +77,18 @@ def test_the_commands_a_preset_records_make_its_data_and_run() -> None:
     assert replace(PhotoPreset(), lr=0.001).commands()[1].endswith("--lr 0.001")
 
 
-def test_a_shipped_photo_model_lists_its_photo_score(reproduced, tmp_path, capsys) -> None:
+def test_a_shipped_photo_model_lists_its_photo_score_and_predicts_as_its_run(
+    reproduced, photos, tmp_path, capsys
+) -> None:
     res, out = reproduced
-    photos = {k: res[k] for k in ("accuracy", "n", "ci95")} | {"measured": "test"}
+    score = {k: res[k] for k in ("accuracy", "n", "ci95")} | {"measured": "test"}
     entry = ship(
         out / "photo",
         "photo",
         trained_on="tiny cubes",
         commands=TINY.commands(),
         registry=tmp_path,
-        photos=photos,
+        photos=score,
     )
     assert (
         shipped(tmp_path)["photo"].accuracy["photos"]["accuracy"]
@@ -96,10 +98,15 @@ def test_a_shipped_photo_model_lists_its_photo_score(reproduced, tmp_path, capsy
     import os
 
     os.environ["TEETER_CHECKPOINTS"] = str(tmp_path)
+    files = sorted(str(x) for x in (photos / "images").iterdir())
     try:
         assert cli.main(["models"]) == 0
+        with pytest.warns(SizeWarning):
+            by_name = predict_images("photo", files)
     finally:
         del os.environ["TEETER_CHECKPOINTS"]
+    with pytest.warns(SizeWarning):
+        assert [r["p_fall"] for r in by_name] == [r["p_fall"] for r in predict_images(out / "photo", files)]
     printed = capsys.readouterr().out
     assert f"photos {100 * res['accuracy']:.1f}%" in printed and "n=6" in printed
 
