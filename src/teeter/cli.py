@@ -1072,7 +1072,11 @@ def build_parser() -> argparse.ArgumentParser:
     er.add_argument("--device", default=rl("device"), help="default %(default)s")
     er.set_defaults(func=cmd_experiment_real)
 
-    u = sub.add_parser("reproduce", help="generate data, run the three experiments, write the report")
+    u = sub.add_parser(
+        "reproduce",
+        help="generate data, run the three experiments, write the report (--preset photo: retrain the "
+        "photo model and score it on real photos)",
+    )
     rp = functools.partial(Default, "experiments", "reproduce")
     u.add_argument(
         "--preset",

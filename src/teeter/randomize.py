@@ -244,4 +244,3 @@ def post(rgb: np.ndarray, look: dict[str, Any], mask: np.ndarray | None = None) 
         Image.fromarray(out).save(buf, format="JPEG", quality=quality)
         out = np.asarray(Image.open(io.BytesIO(buf.getvalue())).convert("RGB"))
     return np.ascontiguousarray(out), mask
-
