@@ -47,6 +47,8 @@ HUMANS = "humans.csv"
 VLMS = "vlms.csv"
 IMAGES = "images"
 """The pictures' subfolder; without one, the pictures lie in the photo folder itself."""
+PICTURE_SUFFIXES = (".png", ".jpg", ".jpeg", ".webp", ".bmp", ".tif", ".tiff")
+"""Files counted as pictures when counting those labels.csv leaves out."""
 
 CITATIONS = (
     "Lerer, Gross and Fergus, “Learning Physical Intuition of Block Towers by Example”, ICML 2016 "
@@ -121,8 +123,9 @@ def load_photos(folder: str | Path) -> Photos:
             f"{pictures} (the first: {missing[0]}); add them or remove their rows"
         )
     named = {(pictures / name).resolve() for name in labels["image"]}
-    shown = {".png", ".jpg", ".jpeg", ".webp", ".bmp", ".tif", ".tiff"}
-    unlabelled = sum(1 for p in pictures.iterdir() if p.suffix.lower() in shown and p.resolve() not in named)
+    unlabelled = sum(
+        1 for p in pictures.iterdir() if p.suffix.lower() in PICTURE_SUFFIXES and p.resolve() not in named
+    )
     return Photos(
         folder=folder,
         pictures=pictures,
@@ -287,6 +290,9 @@ def evaluate_photos(
     figures = {
         kind: _gallery_figure(frame, found, out / f"gallery_{kind}.png") for kind, frame in galleries.items()
     }
+    for kind, fig in figures.items():
+        if fig is None:
+            (out / f"gallery_{kind}.png").unlink(missing_ok=True)  # an earlier run's, not this one's
     with atomic_path(out / "predictions.csv") as tmp:
         per_photo.to_csv(tmp, index=False)
     from . import report
@@ -429,7 +435,7 @@ def _kappa(k: float | None) -> str:
 def _report(
     result: dict[str, Any], photos: Photos, figures: dict[str, Path | None], most: int
 ) -> list[Block]:
-    rec, pre = result["model_record"], result["preprocessing"]
+    rec = result["model_record"]
     judges = result["judges"]
     has_humans = "human majority" in judges
     what = (
@@ -491,7 +497,14 @@ def _report(
                 f"model with the human majority: {_kappa(result['kappa_human_majority'])}."
             )
         )
-    blocks.append(Heading("Gallery", 2))
+    if most:
+        blocks += _gallery_blocks(result, figures, most)
+    blocks += _record_blocks(result, photos)
+    return blocks
+
+
+def _gallery_blocks(result: dict[str, Any], figures: dict[str, Path | None], most: int) -> list[Block]:
+    blocks: list[Block] = [Heading("Gallery", 2)]
     for kind, title in (("wrong", "Photos the model gets wrong"), ("right", "Photos the model gets right")):
         shown = result["gallery"][kind]
         blocks.append(Heading(title, 3))
@@ -501,7 +514,7 @@ def _report(
         blocks.append(
             Paragraph(
                 f"Most confident first, at most {most}; each photo centre-cropped as the model sees it "
-                f"(shown at {THUMBNAIL} px, the model sees {pre['size']} px)."
+                f"(shown at {THUMBNAIL} px, the model sees {result['preprocessing']['size']} px)."
             )
         )
         fig = figures.get(kind)
@@ -522,8 +535,13 @@ def _report(
                 align="llrr",
             )
         )
+    return blocks
+
+
+def _record_blocks(result: dict[str, Any], photos: Photos) -> list[Block]:
+    rec, pre = result["model_record"], result["preprocessing"]
     sizes = ", ".join(f"{n} at {s}" for s, n in pre["own_sizes"].items())
-    blocks += [
+    blocks: list[Block] = [
         Heading("How this was made", 2),
         Paragraph(
             f"Model `{rec['spec']}`: `{rec['path']}` (sha256 `{rec['sha256']}`), {rec['model']} at "
