@@ -74,22 +74,27 @@ def _positive(name: str) -> Callable[[str], int]:
 
 def cmd_generate(args: argparse.Namespace) -> int:
     from .dataset import GenerateConfig, generate, load_card
-    from .samplers import get_sampler
+    from .randomize import parse
+    from .samplers import get_sampler, sampler_for
     from .scenes import parse_groups
 
     try:
         groups = tuple(g.name for g in parse_groups(args.groups))
     except ValueError as e:
         raise UsageError(str(e)) from None
-    sampler = given(args, "sampler").get("sampler", GenerateConfig.sampler)
-    tower = get_sampler(sampler).params(**given(args, "size_sigma", "size_delta"))
+    sampler = given(args, "sampler").get("sampler") or sampler_for(groups)
+    nonuni = given(args, "size_sigma", "size_delta")
+    if nonuni and sampler == "cubes":
+        raise UsageError("--size-sigma and --size-delta shape the paper's NonUni blocks; the cubes are equal")
+    tower = get_sampler(sampler).params(**nonuni)
     config = GenerateConfig(
         groups=groups,
         balanced=args.balanced,
         mask=args.mask,
         tower=tower,
         sampler=sampler,
-        camera=_camera_arg(args),
+        camera=_camera_arg(args, get_sampler(sampler).camera),
+        randomize=parse(args.randomize) if args.randomize is not None else None,
         **given(args, "per_group", "size", "seed", "nudges"),
     )
     executor = None
@@ -135,7 +140,8 @@ def _add_sampler_flags(parser: argparse.ArgumentParser, default: Callable[[str],
         choices=tuple(SAMPLERS),
         default=default("sampler"),
         help="paper: Battaglia et al.'s bottom-up process, natural stable rates; "
-        "calibrated: teeter's per-group reach, balanced 50/50 (default %(default)s)",
+        "calibrated: teeter's per-group reach, balanced 50/50; cubes: the cube family's towers "
+        "(default: cubes for --groups cubes, else paper)",
     )
     balance = parser.add_mutually_exclusive_group()
     balance.add_argument(
@@ -306,9 +312,18 @@ def cmd_render(args: argparse.Namespace) -> int:
 
     if Path(args.scene).is_dir():
         return _rerender(args)
+    if args.randomize is not None:
+        raise UsageError(
+            "--randomize is for a dataset folder; a scene file is drawn with the look it carries"
+        )
+    from .camera import Camera
+
     out = _out_file(args.out, "--out")
     mask = _out_file(args.mask, "--mask") if args.mask else None
-    pic = render(_load_scene_arg(args.scene), **given(args, "size"), camera=_camera_arg(args))
+    scene = _load_scene_arg(args.scene)
+    look = scene.meta.get("look") if isinstance(scene.meta.get("look"), dict) else {}
+    own = Camera(**look["camera"]) if "camera" in look else None
+    pic = render(scene, **given(args, "size"), camera=_camera_arg(args, own))
     try:
         with atomic_path(out) as tmp:  # paths checked above; the mask is renamed first, the picture last
             tmp.write_bytes(pic.png())
@@ -324,10 +339,12 @@ def cmd_render(args: argparse.Namespace) -> int:
 def _rerender(args: argparse.Namespace) -> int:
     from .camera import Camera
     from .dataset import load_card
+    from .randomize import parse
     from .rerender import LEGACY_CAMERA, rerender
 
     if args.mask:
         raise UsageError("--mask is for a scene file; a dataset is re-rendered with masks when it has them")
+    randomize = parse(args.randomize) if args.randomize is not None else None
     source_camera = Camera(**load_card(args.scene)["parameters"].get("camera", LEGACY_CAMERA))
     index = rerender(
         args.scene,
@@ -337,6 +354,7 @@ def _rerender(args: argparse.Namespace) -> int:
         workers=args.workers,
         progress=not args.quiet,
         command=_command_line(args),
+        randomize=randomize,
     )
     print(index)
     return 0
@@ -471,6 +489,10 @@ def cmd_models(args: argparse.Namespace) -> int:
         lo, hi = a["ci95"]
         how = "ImageNet start" if e.pretrained else "from scratch"
         acc = f"{100 * a['accuracy']:.1f}% ({100 * lo:.1f}-{100 * hi:.1f}, n={a['n']})"
+        if a.get("photos"):
+            ph = a["photos"]
+            lo, hi = ph["ci95"]
+            acc += f"; photos {100 * ph['accuracy']:.1f}% ({100 * lo:.1f}-{100 * hi:.1f}, n={ph['n']})"
         rows.append((e.name, e.model, str(e.size), how, acc, e.trained_on))
     widths = [max(len(r[i]) for r in (head, *rows)) for i in range(len(head) - 1)]
     for r in (head, *rows):
@@ -526,9 +548,34 @@ def cmd_experiment_real(args: argparse.Namespace) -> int:
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
-    from .experiments import reproduce
+    from .experiments import SHARED_PHOTOS, reproduce, reproduce_photo
 
-    res = reproduce(
+    if getattr(args, "preset", None) == "photo":
+        if args.pretrained or not isinstance(args.sampler, Default) or args.balanced is not None:
+            raise UsageError(
+                "--preset photo trains from scratch on the cube family; it takes no "
+                "--pretrained, --sampler, --balance or --natural"
+            )
+        res = reproduce_photo(
+            args.out,
+            args.photos or SHARED_PHOTOS,
+            **given(args, "device"),
+            workers=args.workers,
+            progress=not args.quiet,
+            command=_command_line(args),
+        )
+    else:
+        if args.photos:
+            raise UsageError("--photos is for --preset photo")
+        res = _reproduce_paper(args, reproduce)
+    print("\n".join(res["overview"]))
+    for name in ("report.md", "report.html", "results.json"):
+        print(Path(args.out) / name)
+    return 0
+
+
+def _reproduce_paper(args: argparse.Namespace, reproduce: Callable[..., Any]) -> Any:
+    return reproduce(
         args.out,
         **{"preset_name" if k == "preset" else k: v for k, v in given(args, "preset", "device").items()},
         **given(args, "sampler"),
@@ -538,10 +585,6 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         progress=not args.quiet,
         command=_command_line(args),
     )
-    print("\n".join(res["overview"]))
-    for name in ("report.md", "report.html", "results.json"):
-        print(Path(args.out) / name)
-    return 0
 
 
 def cmd_score(args: argparse.Namespace) -> int:
@@ -745,7 +788,19 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument(
         "--staging", default=None, help="local folder for the ledgers when --out is a URL (default: a cache)"
     )
-    g.add_argument("--groups", default="all", help="'all' or comma-separated names like 4B-2D-Uni")
+    g.add_argument(
+        "--groups",
+        default="all",
+        help="a family, 'all' (the paper's 16 groups) or 'cubes' (2C, 3C, 4C: towers of 2-4 painted "
+        "cubes, docs/real.md), or comma-separated names like 4B-2D-Uni",
+    )
+    g.add_argument(
+        "--randomize",
+        default=None,
+        help="domain randomization: all, none, or factors like camera,blur=0.5 or all,-colour "
+        "(size, colour, light, backdrop, camera, blur, noise, jpeg, crop; docs/real.md) "
+        "(default: all for cubes, none for the paper's groups)",
+    )
     gen = functools.partial(Default, "dataset", "GenerateConfig")
     g.add_argument(
         "--per-group",
@@ -833,6 +888,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_camera_flags(r, "default: the source dataset's; for a scene file")
     r.add_argument("--mask", default=None, help="also write the block-id mask PNG here (scene file only)")
+    r.add_argument(
+        "--randomize",
+        default=None,
+        help="dataset only: draw every scene's look again under this randomization (all, none, "
+        "camera,blur ..., as generate takes it; the size factor stays the source's) "
+        "(default: keep the looks)",
+    )
     r.add_argument("--workers", type=_positive("--workers"), default=None, help="processes (all cores)")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=cmd_render)
@@ -1018,10 +1080,23 @@ def build_parser() -> argparse.ArgumentParser:
     er.add_argument("--device", default=rl("device"), help="default %(default)s")
     er.set_defaults(func=cmd_experiment_real)
 
-    u = sub.add_parser("reproduce", help="generate data, run the three experiments, write the report")
+    u = sub.add_parser(
+        "reproduce",
+        help="generate data, run the three experiments, write the report (--preset photo: retrain the "
+        "photo model and score it on real photos)",
+    )
     rp = functools.partial(Default, "experiments", "reproduce")
     u.add_argument(
-        "--preset", choices=("quick", "paper"), default=rp("preset_name"), help="default %(default)s"
+        "--preset",
+        choices=("quick", "paper", "photo"),
+        default=rp("preset_name"),
+        help="quick or paper: the paper's experiments; photo: the cube family, the photo model and "
+        "its score on real photos (docs/real.md) (default %(default)s)",
+    )
+    u.add_argument(
+        "--photos",
+        default=None,
+        help="--preset photo: the photo folder to score on (default ../shared/real/lerer-photos)",
     )
     u.add_argument("--out", required=True, help="output folder (rerun to resume)")
     u.add_argument("--device", default=rp("device"), help="default %(default)s")
