@@ -381,7 +381,7 @@ def test_ledgers_without_picture_digests_get_them_from_the_pictures(one_worker, 
     shutil.copytree(one_worker, copy)
     for ledger in (copy / "work").glob("*.jsonl"):
         rows = [json.loads(line) for line in ledger.read_text().splitlines()]
-        drop = ("image_sha256", "image_bytes", "mask_sha256", "mask_bytes")
+        drop = [f"{kind}_{part}" for kind in ("image", "mask", "fall_mask") for part in ("sha256", "bytes")]
         ledger.write_text(
             "".join(json.dumps({k: v for k, v in r.items() if k not in drop}) + "\n" for r in rows)
         )

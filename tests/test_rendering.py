@@ -179,3 +179,24 @@ def test_cli_refuses_bad_camera_values_with_one_line_and_status_2(tmp_path, comm
     assert result.returncode == 2
     assert message in result.stderr and len(result.stderr.strip().splitlines()) == 1
     assert not out.exists() or not (out / "index.parquet").exists() and not out.is_file()
+
+
+def test_the_fall_mask_is_the_block_mask_restricted_to_the_moving_blocks():
+    from teeter.rendering import fall_mask
+
+    scene = Scene(
+        [
+            Block((0.2, 0.2, 0.2), (0.0, 0.0, 0.1)),
+            Block((0.2, 0.2, 0.2), (0.0, 0.0, 0.3)),
+            Block((0.2, 0.2, 0.2), (0.15, 0.0, 0.5)),
+        ]
+    )
+    pic = render(scene, 48)
+    for moved in ([], [2], [1, 2], [0, 1, 2]):
+        fall = np.asarray(Image.open(io.BytesIO(pic.fall_mask_png(moved))))
+        assert fall.dtype == np.uint8 and fall.shape == (48, 48)
+        assert set(np.unique(fall)) <= {0, 255}
+        assert np.array_equal(fall == 255, np.isin(pic.mask, moved))
+        stored = np.asarray(Image.open(io.BytesIO(pic.mask_png())))
+        assert np.array_equal(fall_mask(stored, moved), fall)
+    assert (np.asarray(Image.open(io.BytesIO(pic.fall_mask_png([2])))) == 255).sum() > 20

@@ -32,11 +32,11 @@ def test_rerendering_equals_direct_rendering_byte_for_byte(source, tmp_path):
     again = tmp_path / "again"
     rerender(source, again, size=48, camera=camera, workers=2, progress=False)
     assert load_index(again).equals(load_index(direct))
-    digests = ["image_sha256", "image_bytes", "mask_sha256", "mask_bytes"]
+    digests = [f"{kind}_{part}" for kind in ("image", "mask", "fall_mask") for part in ("sha256", "bytes")]
     same = load_index(source).drop(columns=digests)
     assert load_index(again).drop(columns=digests).equals(same)  # only the pictures' digests changed
     assert verify(again, full=True) == []
-    for rel in list(load_index(direct)["image"]) + list(load_index(direct)["mask"]):
+    for rel in [rel for kind in ("image", "mask", "fall_mask") for rel in load_index(direct)[kind]]:
         assert (again / rel).read_bytes() == (direct / rel).read_bytes(), rel
     card = load_card(again)
     assert card["parameters"]["size"] == 48 and card["parameters"]["camera"]["framing"] == "metric"
@@ -100,3 +100,56 @@ def test_index_margins_equal_the_analytic_baseline(source, tmp_path):
         assert df.loc[p["scene_id"], "near_edge"] == (abs(p["margin"]) < 0.005)
     assert set(df["sampler"]) == {"paper"}
     assert json.loads(df["scene"].iloc[0])["blocks"]
+
+
+def test_masks_added_to_a_dataset_made_without_them_equal_generated_ones_byte_for_byte(source, tmp_path):
+    plain = tmp_path / "plain"
+    generate(plain, GenerateConfig(**{**SOURCE.__dict__, "mask": False}), workers=1, progress=False)
+    assert load_index(plain)["fall_mask"].isna().all()
+    again = tmp_path / "masked"
+    rerender(plain, again, masks=True, workers=1, progress=False)
+    assert load_index(again).equals(load_index(source))
+    assert load_card(again)["parameters"]["mask"] is True
+    assert verify(again, full=True) == []
+    df = load_index(source)
+    assert (df["n_moved"] > 0).any()
+    for rel in list(df["mask"]) + list(df["fall_mask"]):
+        assert (again / rel).read_bytes() == (source / rel).read_bytes(), rel
+
+
+def test_an_index_made_before_fall_masks_still_verifies_and_gains_them(source, tmp_path):
+    import shutil
+
+    import pyarrow.parquet as pq
+
+    from teeter.files import checksum
+
+    old = tmp_path / "old"
+    shutil.copytree(source, old)
+    shutil.rmtree(old / "fall_masks")
+    table = pq.read_table(old / "index.parquet")
+    table = table.drop_columns(["fall_mask", "fall_mask_sha256", "fall_mask_bytes"])
+    pq.write_table(table, old / "index.parquet")
+    card = load_card(old)
+    card["checksums"] = {"index.parquet": checksum(old / "index.parquet")}
+    (old / "dataset.json").write_text(json.dumps(card))
+    assert verify(old, full=True) == []
+    assert "fall_mask" not in load_index(old).columns
+    again = tmp_path / "again"
+    rerender(old, again, workers=1, progress=False)  # the source has block masks: fall masks too
+    assert load_index(again).equals(load_index(source))
+
+
+def test_render_mask_flag_on_a_folder_and_on_a_scene_file(source, tmp_path, capsys):
+    from teeter import cli
+
+    out = tmp_path / "m"
+    assert cli.main(["render", str(source), "--out", str(out), "--mask", "x.png", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and "--mask takes no path for a dataset" in err and not out.exists()
+    scene = tmp_path / "s.json"
+    scene.write_text(json.dumps({"blocks": [{"size": [0.2, 0.2, 0.2], "position": [0, 0, 0.1]}]}))
+    assert cli.main(["render", str(scene), "--out", str(tmp_path / "s.png"), "--mask"]) == 2
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and "--mask needs a PNG path" in err
+    assert not (tmp_path / "s.png").exists()

@@ -272,14 +272,14 @@ def test_generate_to_an_fsspec_url_writes_the_local_bytes_and_resumes(local, tmp
 # --- shards ---------------------------------------------------------------------------------
 
 
-def test_shards_round_trip_every_scene_with_its_label_image_and_mask(local, tmp_path):
+def test_shards_round_trip_every_scene_with_its_label_image_and_masks(local, tmp_path):
     out = tmp_path / "shards"
     paths = write_shards(local, out, per_shard=5)
     assert [Path(p).name for p in paths] == ["shard-000000.tar", "shard-000001.tar", "shard-000002.tar"]
     with tarfile.open(paths[0]) as tar:
         names = tar.getnames()
     first = load_index(local)["scene_id"].iloc[0]
-    assert names[:3] == [f"{first}.png", f"{first}.mask.png", f"{first}.json"]
+    assert names[:4] == [f"{first}.png", f"{first}.mask.png", f"{first}.fall.png", f"{first}.json"]
     df = load_index(local).set_index("scene_id")
     back = list(iter_shards(out))
     assert sorted(r["scene_id"] for _, r in back) == sorted(df.index)
@@ -292,6 +292,7 @@ def test_shards_round_trip_every_scene_with_its_label_image_and_mask(local, tmp_
         assert record["first_exceeded"] == exceeded and record["moved"] == list(row["moved"])
         assert np.array_equal(image, np.asarray(Image.open(local / row["image"])))
         assert np.array_equal(record["mask_image"], np.asarray(Image.open(local / row["mask"])))
+        assert np.array_equal(record["fall_mask_image"], np.asarray(Image.open(local / row["fall_mask"])))
     manifest = json.loads((out / "shards.json").read_text())
     assert [s["scenes"] for s in manifest["shards"]] == [5, 5, 2] and manifest["scenes"] == 12
 

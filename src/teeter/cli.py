@@ -306,6 +306,10 @@ def cmd_render(args: argparse.Namespace) -> int:
 
     if Path(args.scene).is_dir():
         return _rerender(args)
+    if args.mask is True:
+        raise UsageError(
+            "--mask needs a PNG path for a scene file (--mask MASK.png); bare --mask is for a dataset"
+        )
     out = _out_file(args.out, "--out")
     mask = _out_file(args.mask, "--mask") if args.mask else None
     pic = render(_load_scene_arg(args.scene), **given(args, "size"), camera=_camera_arg(args))
@@ -326,14 +330,18 @@ def _rerender(args: argparse.Namespace) -> int:
     from .dataset import load_card
     from .rerender import LEGACY_CAMERA, rerender
 
-    if args.mask:
-        raise UsageError("--mask is for a scene file; a dataset is re-rendered with masks when it has them")
+    if args.mask not in (None, True):
+        raise UsageError(
+            f"--mask takes no path for a dataset (got {args.mask!r}): bare --mask writes block and fall "
+            "masks into the new dataset folder"
+        )
     source_camera = Camera(**load_card(args.scene)["parameters"].get("camera", LEGACY_CAMERA))
     index = rerender(
         args.scene,
         args.out,
         size=given(args, "size").get("size"),
         camera=_camera_arg(args, source_camera),
+        masks=args.mask is True,
         workers=args.workers,
         progress=not args.quiet,
         command=_command_line(args),
@@ -732,7 +740,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_sampler_flags(g, gen)
     _add_camera_flags(g, "default")
-    g.add_argument("--mask", action="store_true", help="also write a per-pixel block-id mask per scene")
+    g.add_argument(
+        "--mask",
+        action="store_true",
+        help="also write a block-id mask and a fall mask (the blocks that move) per scene",
+    )
     g.add_argument(
         "--nudges",
         type=int,
@@ -804,7 +816,16 @@ def build_parser() -> argparse.ArgumentParser:
         help="image size in px (default %(default)s for a scene file, the source's for a dataset)",
     )
     _add_camera_flags(r, "default: the source dataset's; for a scene file")
-    r.add_argument("--mask", default=None, help="also write the block-id mask PNG here (scene file only)")
+    r.add_argument(
+        "--mask",
+        nargs="?",
+        const=True,
+        default=None,
+        metavar="PNG",
+        help="scene file: also write the block-id mask PNG here; dataset: bare --mask also writes block "
+        "masks and fall masks (from the stored moved blocks) into the new folder (always when the source "
+        "has masks)",
+    )
     r.add_argument("--workers", type=_positive("--workers"), default=None, help="processes (all cores)")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=cmd_render)
@@ -844,7 +865,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=Default("shards", "write_shards", "per_shard"),
         help="scenes per shard (default %(default)s)",
     )
-    sh.add_argument("--no-masks", action="store_true", help="leave the block-id masks out")
+    sh.add_argument("--no-masks", action="store_true", help="leave the block-id masks and fall masks out")
     sh.add_argument("--quiet", action="store_true", help="no progress bar")
     sh.set_defaults(func=cmd_shards)
 

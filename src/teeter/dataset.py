@@ -6,6 +6,7 @@ Layout of a dataset folder DIR (docs/dataset.md):
     DIR/dataset.json            the dataset card: parameters, versions, counts, command
     DIR/images/<group>/<scene_id>.png
     DIR/masks/<group>/<scene_id>.png    (with mask=True)
+    DIR/fall_masks/<group>/<scene_id>.png    (with mask=True)
     DIR/work/config.json        the parameters a resumed run must match
     DIR/work/<group>.jsonl      one line per candidate scene, in candidate order
 
@@ -214,6 +215,7 @@ class SceneOutcome:
     png: bytes
     mask_png: bytes | None
     seconds: float
+    fall_png: bytes | None = None
 
     @property
     def scene_id(self) -> str:
@@ -246,6 +248,7 @@ def make_scene(task: SceneTask) -> SceneOutcome:
         pic.png(),
         pic.mask_png() if task.mask else None,
         time.perf_counter() - t0,
+        pic.fall_mask_png(sim.moved) if task.mask else None,
     )
 
 
@@ -320,19 +323,30 @@ def sha256(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
-def _ledger_row(outcome: SceneOutcome, accepted: bool, image: str | None, mask: str | None) -> dict[str, Any]:
+PICTURES = ("image", "mask", "fall_mask")
+"""The kinds of picture a scene may have, each an index column of its path relative to the dataset
+with ``<kind>_sha256`` and ``<kind>_bytes`` beside it."""
+FOLDERS = {"image": "images", "mask": "masks", "fall_mask": "fall_masks"}
+"""The folder under the dataset that holds each kind of picture, one subfolder per group."""
+
+
+def picture_path(kind: str, group: str, scene: str) -> str:
+    """Where a scene's picture of ``kind`` lives, relative to the dataset folder."""
+    return f"{FOLDERS[kind]}/{group}/{scene}.png"
+
+
+def _ledger_row(outcome: SceneOutcome, accepted: bool, paths: dict[str, str | None]) -> dict[str, Any]:
+    data = {"image": outcome.png, "mask": outcome.mask_png, "fall_mask": outcome.fall_png}
     pictures: dict[str, Any] = {}
-    if image is not None:
-        pictures.update(image_sha256=sha256(outcome.png), image_bytes=len(outcome.png))
-    if mask is not None and outcome.mask_png is not None:
-        pictures.update(mask_sha256=sha256(outcome.mask_png), mask_bytes=len(outcome.mask_png))
+    for kind in PICTURES:
+        if paths.get(kind) is not None and data[kind] is not None:
+            pictures.update({f"{kind}_sha256": sha256(data[kind]), f"{kind}_bytes": len(data[kind])})
     return {
         "index": outcome.index,
         "scene_id": outcome.scene_id,
         "accepted": accepted,
         "stable": outcome.sim.stable,
-        "image": image,
-        "mask": mask,
+        **{kind: paths.get(kind) for kind in PICTURES},
         **pictures,
         "scene": outcome.scene.to_dict(),
         "sim": outcome.sim.to_dict(),
@@ -522,9 +536,9 @@ class _Remote:
         )
 
     def pictures(self) -> set[str]:
-        """The files under images/ and masks/ at the URL, relative to it."""
+        """The files under images/, masks/ and fall_masks/ at the URL, relative to it."""
         found = set()
-        for sub in ("images", "masks"):
+        for sub in FOLDERS.values():
             if self.fs.exists(f"{self.root}/{sub}"):
                 found |= {p[len(self.root) + 1 :] for p in self.fs.find(f"{self.root}/{sub}")}
         return found
@@ -550,10 +564,8 @@ def _claim_staging(local: Path, remote: _Remote) -> None:
 
 
 def _local_pictures(local: Path) -> set[str]:
-    """The files under images/ and masks/ of a local dataset folder, relative to it."""
-    return {
-        p.relative_to(local).as_posix() for sub in ("images", "masks") for p in (local / sub).rglob("*.png")
-    }
+    """The files under images/, masks/ and fall_masks/ of a local dataset folder, relative to it."""
+    return {p.relative_to(local).as_posix() for sub in FOLDERS.values() for p in (local / sub).rglob("*.png")}
 
 
 def _drop_missing(local: Path, config: GenerateConfig, have: set[str]) -> None:
@@ -565,7 +577,7 @@ def _drop_missing(local: Path, config: GenerateConfig, have: set[str]) -> None:
         gone = [
             i
             for i, r in enumerate(rows)
-            if r["accepted"] and (r["image"] not in have or (r["mask"] is not None and r["mask"] not in have))
+            if r["accepted"] and any(r.get(k) is not None and r[k] not in have for k in PICTURES)
         ]
         if gone:
             lines = path.read_bytes().splitlines(keepends=True)
@@ -721,20 +733,20 @@ def _generate_group(
     try:
         for outcome in stream:
             ok = _accepts(outcome.sim.stable, need_s, need_u, accepted, config)
-            image = mask = None
+            paths: dict[str, str | None] = {}
             if ok:
-                image = f"images/{group}/{outcome.scene_id}.png"
-                put(image, outcome.png)
-                if outcome.mask_png is not None:
-                    mask = f"masks/{group}/{outcome.scene_id}.png"
-                    put(mask, outcome.mask_png)
+                made = {"image": outcome.png, "mask": outcome.mask_png, "fall_mask": outcome.fall_png}
+                for kind, data in made.items():
+                    if data is not None:
+                        paths[kind] = picture_path(kind, group, outcome.scene_id)
+                        put(paths[kind], data)
                 accepted += 1
                 if outcome.sim.stable:
                     need_s -= 1
                 else:
                     need_u -= 1
                 bar.update(1)
-            ledger.write((json.dumps(_ledger_row(outcome, ok, image, mask)) + "\n").encode())
+            ledger.write((json.dumps(_ledger_row(outcome, ok, paths)) + "\n").encode())
             ledger.flush()
             if accepted >= config.per_group:
                 break
@@ -775,7 +787,7 @@ def _with_digests(row: dict[str, Any], read: Callable[[str], bytes]) -> dict[str
     """A ledger row with the digests and sizes of its pictures (the ledgers of older datasets
     lack them: the pictures are read and hashed)."""
     row = dict(row)
-    for kind in ("image", "mask"):
+    for kind in PICTURES:
         if row.get(kind) is not None and f"{kind}_sha256" not in row:
             try:
                 data = read(row[kind])
@@ -815,6 +827,9 @@ def _index_rows(
                 "image_bytes": r["image_bytes"],
                 "mask_sha256": r.get("mask_sha256"),
                 "mask_bytes": r.get("mask_bytes"),
+                "fall_mask": r.get("fall_mask"),
+                "fall_mask_sha256": r.get("fall_mask_sha256"),
+                "fall_mask_bytes": r.get("fall_mask_bytes"),
                 "candidate": r["index"],
                 "height": float(hi[2]),
                 "n_moved": sim["n_moved"],
@@ -865,6 +880,9 @@ def _index_schema(config: GenerateConfig) -> Any:
             ("image_bytes", whole),
             ("mask_sha256", text if config.mask else pa.null()),
             ("mask_bytes", whole if config.mask else pa.null()),
+            ("fall_mask", text if config.mask else pa.null()),
+            ("fall_mask_sha256", text if config.mask else pa.null()),
+            ("fall_mask_bytes", whole if config.mask else pa.null()),
             ("candidate", whole),
             ("height", real),
             ("n_moved", whole),

@@ -14,6 +14,7 @@ import hashlib
 import io
 import math
 import tempfile
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -57,6 +58,20 @@ class Rendering:
     def mask_png(self) -> bytes:
         """The mask as an 8-bit PNG: 0 where no block is seen, block index + 1 elsewhere."""
         return to_png((self.mask + 1).astype(np.uint8))
+
+    def fall_mask_png(self, moved: Sequence[int]) -> bytes:
+        """The fall mask (:func:`fall_mask`) of this picture's blocks as an 8-bit PNG."""
+        return to_png(fall_mask(self.mask + 1, moved))
+
+
+def fall_mask(block_mask: np.ndarray, moved: Sequence[int]) -> np.ndarray:
+    """The pixels of the blocks that move: 255 where ``block_mask`` (the stored 8-bit block-id
+    mask: 0 no block, k + 1 block k) shows a block listed in ``moved``, 0 elsewhere (uint8).
+
+    Derived from the block mask alone, so a dataset's stored masks and ``moved`` lists give the
+    same bytes as a fresh render."""
+    ids = np.asarray([k + 1 for k in moved], dtype=np.int64)
+    return np.where(np.isin(block_mask, ids), 255, 0).astype(np.uint8)
 
 
 def to_png(array: np.ndarray) -> bytes:

@@ -4,6 +4,9 @@
 scenes, labels, splits and image paths; only the pictures' digests are the new pictures'), a
 picture per scene made by the same :func:`teeter.rendering.render` call that
 :func:`teeter.dataset.generate` makes, and a card that records the re-render and its source.
+With ``masks=True`` (or when the source has block masks) each scene also gets its block-id mask
+and its fall mask (the pixels of the blocks in the stored ``moved`` list), the same bytes that
+``generate --mask`` writes, so a dataset made without masks gains them without simulating.
 A rerun with the same arguments resumes (pictures already there are kept); DIR2 never replaces a
 dataset made otherwise.
 """
@@ -20,7 +23,7 @@ from typing import Any
 
 from . import __version__
 from .camera import Camera
-from .dataset import DatasetError, is_url, load_card, read_file, sha256
+from .dataset import PICTURES, DatasetError, is_url, load_card, picture_path, read_file, sha256
 from .files import atomic_path, atomic_write, checksum
 from .rendering import RenderError, render
 from .scenes import scene_from_dict
@@ -29,10 +32,12 @@ LEGACY_CAMERA = {"pitch": 12.0, "yaw": 0.0, "fov": 30.0, "framing": "auto"}
 """The camera of datasets made before the camera was a parameter (teeter 0.1)."""
 
 
-def _job(job: tuple[str, int, Camera, bool]) -> tuple[bytes, bytes | None]:
-    scene_json, size, camera, mask = job
+def _job(job: tuple[str, int, Camera, list[int] | None]) -> tuple[bytes, bytes | None, bytes | None]:
+    scene_json, size, camera, moved = job
     pic = render(scene_from_dict(json.loads(scene_json), check=False), size, camera=camera)
-    return pic.png(), (pic.mask_png() if mask else None)
+    if moved is None:
+        return pic.png(), None, None
+    return pic.png(), pic.mask_png(), pic.fall_mask_png(moved)
 
 
 def rerender(
@@ -41,12 +46,14 @@ def rerender(
     *,
     size: int | None = None,
     camera: Camera | None = None,
+    masks: bool = False,
     workers: int | None = None,
     progress: bool = True,
     command: str | None = None,
 ) -> Path:
     """Write the dataset ``source`` re-rendered at ``size`` px through ``camera`` (each defaults to
-    the source's) into the folder ``out``; return the path of its index."""
+    the source's) into the folder ``out``, with block and fall masks when ``masks`` or the source
+    has block masks; return the path of its index."""
     import io
 
     import pyarrow.parquet as pq
@@ -69,7 +76,8 @@ def rerender(
     index_bytes = read_file(source, "index.parquet")
     if out.exists() and not out.is_dir():
         raise DatasetError(f"`out` {out} is a file; a re-render goes to a new folder")
-    claim = {"source": str(source), "size": size, "camera": asdict(camera)}
+    masks = bool(masks or params.get("mask"))
+    claim = {"source": str(source), "size": size, "camera": asdict(camera), "masks": masks}
     claim_path = out / "work" / "rerender.json"
     if claim_path.exists():
         if json.loads(claim_path.read_text()) != claim:
@@ -80,23 +88,21 @@ def rerender(
         raise DatasetError(f"{out} is not empty; a re-render goes to a new folder")
     else:
         atomic_write(claim_path, (json.dumps(claim, indent=2) + "\n").encode())
-    table = pq.read_table(io.BytesIO(index_bytes), columns=["image", "mask", "scene"]).to_pydict()
-    todo = [
-        (image, mask, scene)
-        for image, mask, scene in zip(table["image"], table["mask"], table["scene"], strict=True)
-        if not (out / image).exists() or (mask is not None and not (out / mask).exists())
-    ]
+    index = pq.read_table(io.BytesIO(index_bytes))
+    paths = _paths(index, masks)
+    scenes, moved = index.column("scene").to_pylist(), index.column("moved").to_pylist()
+    todo = [k for k, row in enumerate(paths) if any(not (out / rel).exists() for rel in row.values() if rel)]
     started = time.time()
-    jobs = ((scene, size, camera, mask is not None) for _, mask, scene in todo)
+    jobs = ((scenes[k], size, camera, list(moved[k]) if masks else None) for k in todo)
     workers = workers or os.cpu_count() or 1
     pool = ProcessPoolExecutor(workers) if workers > 1 else None
     try:
         made = pool.map(_job, jobs, chunksize=8) if pool else map(_job, jobs)
-        bar = tqdm(total=len(table["image"]), initial=len(table["image"]) - len(todo), disable=not progress)
-        for (image, mask, _), (png, mask_png) in zip(todo, made, strict=True):
-            atomic_write(out / image, png)
-            if mask is not None:
-                atomic_write(out / mask, mask_png)  # type: ignore[arg-type]
+        bar = tqdm(total=len(paths), initial=len(paths) - len(todo), disable=not progress)
+        for k, pictures in zip(todo, made, strict=True):
+            for kind, data in zip(PICTURES, pictures, strict=True):
+                if data is not None:
+                    atomic_write(out / paths[k][kind], data)  # type: ignore[operator]
             bar.update(1)
         bar.close()
     finally:
@@ -107,7 +113,7 @@ def rerender(
         "name": out.name,
         "made_by": f"teeter {__version__}",
         "command": command or f"teeter render {source} --out {out} --size {size}",
-        "parameters": {**params, "size": size, "camera": asdict(camera)},
+        "parameters": {**params, "size": size, "camera": asdict(camera), "mask": masks},
         "rerendered_from": {
             "source": str(source),
             "command": card.get("command"),
@@ -116,7 +122,7 @@ def rerender(
         },
         "seconds_last_run": round(time.time() - started, 1),
     }
-    index = _with_digests(pq.read_table(io.BytesIO(index_bytes)), out)
+    index = _with_digests(_with_paths(index, paths), out)
     with atomic_path(out / "index.parquet") as tmp:
         with pq.ParquetWriter(tmp, index.schema) as writer:
             for part in _group_runs(index):
@@ -126,12 +132,47 @@ def rerender(
     return out / "index.parquet"
 
 
+def _paths(index: Any, masks: bool) -> list[dict[str, str | None]]:
+    """Each scene's picture paths in the re-render: the source's image path, and with ``masks``
+    the block and fall mask paths where ``generate --mask`` puts them."""
+    images, ids, groups = (index.column(c).to_pylist() for c in ("image", "scene_id", "group"))
+    return [
+        {
+            "image": image,
+            **{kind: picture_path(kind, group, sid) if masks else None for kind in ("mask", "fall_mask")},
+        }
+        for image, sid, group in zip(images, ids, groups, strict=True)
+    ]
+
+
+def _with_paths(index: Any, paths: list[dict[str, str | None]]) -> Any:
+    """The index with its mask and fall mask columns (paths, digests, sizes) typed and placed as
+    :func:`teeter.dataset.generate` writes them: after the image's, null-typed without masks. An
+    index made before fall masks existed gains their columns."""
+    import pyarrow as pa
+
+    masks = bool(paths) and paths[0]["mask"] is not None
+    text, whole = pa.large_string(), pa.int64()
+    previous = "image_bytes"
+    for kind in ("mask", "fall_mask"):
+        values = [row[kind] for row in paths]
+        for name, kind_type in ((kind, text), (f"{kind}_sha256", text), (f"{kind}_bytes", whole)):
+            field = pa.field(name, kind_type if masks else pa.null())
+            column = pa.array(values if name == kind else [None] * len(values), field.type)
+            if name in index.column_names:
+                index = index.set_column(index.schema.get_field_index(name), field, column)
+            else:
+                index = index.add_column(index.schema.get_field_index(previous) + 1, field, column)
+            previous = name
+    return index
+
+
 def _with_digests(index: Any, out: Path) -> Any:
     """The index with each picture's SHA-256 and size replaced by those of the picture in ``out``."""
     import pyarrow as pa
 
-    for kind in ("image", "mask"):
-        if f"{kind}_sha256" not in index.column_names:
+    for kind in PICTURES:
+        if index.schema.field(kind).type == pa.null():
             continue
         data = [None if rel is None else (out / rel).read_bytes() for rel in index.column(kind).to_pylist()]
         for name, values in (

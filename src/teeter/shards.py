@@ -2,7 +2,8 @@
 
 Each shard ``shard-000000.tar`` holds scenes of every group, one of each group in turn, as the
 members ``<scene_id>.png`` (the RGB picture), ``<scene_id>.json`` (the scene's index row: label, split,
-geometry and physics record) and, when the dataset has masks, ``<scene_id>.mask.png``. Members
+geometry and physics record) and, when the dataset has masks, ``<scene_id>.mask.png`` (block ids)
+and ``<scene_id>.fall.png`` (the fall mask; absent for a scene whose dataset predates them). Members
 of one scene are adjacent and share the key before the first dot, as WebDataset expects, so the
 shards read with ``webdataset.WebDataset`` as well as with :func:`iter_shards` (plain tarfile).
 ``shards.json`` beside them lists the shards, their scene counts and their counts per
@@ -122,6 +123,8 @@ def write_shards(
                     if masks and row.get("mask"):
                         any_mask = True
                         _member(tar, f"{key}.mask.png", _picture(data, row, "mask"))
+                    if masks and row.get("fall_mask"):
+                        _member(tar, f"{key}.fall.png", _picture(data, row, "fall_mask"))
                     _member(tar, f"{key}.json", json.dumps(_record(row), sort_keys=True).encode())
                     bar.update(1)
             with fs.open(f"{root}/.{name}.tmp", "wb") as f:
@@ -162,7 +165,7 @@ def _same_place(data: str | Path, out: str | Path) -> bool:
 
 
 def _picture(data: str | Path, row: dict[str, Any], kind: str) -> bytes:
-    """The bytes of a scene's picture (``kind`` image or mask), checked against the index's
+    """The bytes of a scene's picture (``kind`` image, mask or fall_mask), checked against the index's
     SHA-256 and decoded once; VerifyError naming it otherwise."""
     from PIL import Image, UnidentifiedImageError
 
@@ -228,8 +231,9 @@ def _decode(data: bytes) -> np.ndarray:
 
 def iter_shard(path: str, *, decode: bool = True) -> Iterator[tuple[Any, dict[str, Any]]]:
     """(image, record) for every scene in one shard, in stored order; ``record['mask_image']`` is
-    the block-id mask when the shard has one. Images are H x W x 3 uint8 arrays (PNG bytes with
-    ``decode=False``); ``record`` is the scene's index row."""
+    the block-id mask and ``record['fall_mask_image']`` the fall mask when the shard has them.
+    Images are H x W x 3 uint8 arrays (PNG bytes with ``decode=False``); ``record`` is the scene's
+    index row."""
     fs, p = _fs(path)
     with fs.open(p, "rb") as f, tarfile.open(fileobj=f, mode="r|") as tar:
         key, parts = None, {}
@@ -253,6 +257,8 @@ def _sample(key: str, parts: dict[str, bytes], decode: bool) -> tuple[Any, dict[
     record = json.loads(parts["json"])
     if "mask.png" in parts:
         record["mask_image"] = _decode(parts["mask.png"]) if decode else parts["mask.png"]
+    if "fall.png" in parts:
+        record["fall_mask_image"] = _decode(parts["fall.png"]) if decode else parts["fall.png"]
     image = _decode(parts["png"]) if decode else parts["png"]
     return image, record
 

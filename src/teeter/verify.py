@@ -2,7 +2,8 @@
 
 The card (dataset.json) records the SHA-256 and size of index.parquet; the index records the
 SHA-256 and size of every picture (columns ``image_sha256``, ``image_bytes``, ``mask_sha256``,
-``mask_bytes``). :func:`verify` checks the index against the card, then every picture: its size
+``mask_bytes``, ``fall_mask_sha256``, ``fall_mask_bytes``; an index made before fall masks existed
+lacks the last two). :func:`verify` checks the index against the card, then every picture: its size
 (the fast check), or its contents too (``full``). :func:`require_verified` is the guard that the
 commands reading a dataset call before they start (docs/dataset.md, Checksums).
 """
@@ -41,11 +42,13 @@ def _digest(fs: Any, path: str) -> tuple[str, int]:
 
 
 def _safe(rel: Any) -> bool:
-    """A picture path the index may hold: relative, inside images/ or masks/, no ``..``."""
+    """A picture path the index may hold: relative, inside images/, masks/ or fall_masks/, no ``..``."""
+    from .dataset import FOLDERS
+
     if not isinstance(rel, str) or rel.startswith("/") or "\\" in rel:
         return False
     parts = rel.split("/")
-    return parts[0] in ("images", "masks") and len(parts) > 1 and not {"", ".", ".."} & set(parts)
+    return parts[0] in FOLDERS.values() and len(parts) > 1 and not {"", ".", ".."} & set(parts)
 
 
 def verify(data: Any, *, full: bool = False) -> list[str]:
@@ -77,9 +80,14 @@ def verify(data: Any, *, full: bool = False) -> list[str]:
         return [f"index.parquet: {size} bytes, dataset.json says {recorded.get('bytes')}"]
     if digest != recorded.get("sha256"):
         return ["index.parquet: contents differ from the SHA-256 in dataset.json"]
-    columns = ["scene_id", "image", "image_sha256", "image_bytes", "mask", "mask_sha256", "mask_bytes"]
+    from .dataset import PICTURES
+
     try:
         with fs.open(index, "rb") as f:
+            names = set(pq.read_schema(f).names)
+            kinds = [kind for kind in PICTURES if kind != "fall_mask" or kind in names]
+            columns = ["scene_id", *[f"{kind}{part}" for kind in kinds for part in ("", "_sha256", "_bytes")]]
+            f.seek(0)
             table = pq.read_table(f, columns=columns, use_threads=False)
     except Exception as e:  # pyarrow's errors for a file that matches its digest but lacks columns
         return [f"index.parquet cannot be read: {str(e).splitlines()[0] if str(e) else type(e).__name__}"]
@@ -88,12 +96,14 @@ def verify(data: Any, *, full: bool = False) -> list[str]:
     if table.num_rows != scenes:
         problems.append(f"index.parquet: {table.num_rows} scenes, dataset.json says {scenes}")
     for row in table.to_pylist():
-        for kind in ("image", "mask"):
+        for kind in kinds:
             rel = row[kind]
             if rel is None:
                 continue
             if not _safe(rel):
-                problems.append(f"{row['scene_id']}: {kind} path {rel!r} is not inside images/ or masks/")
+                problems.append(
+                    f"{row['scene_id']}: {kind} path {rel!r} is not inside images/, masks/ or fall_masks/"
+                )
                 continue
             path = f"{root}/{rel}"
             try:
