@@ -151,6 +151,26 @@ def test_centre_of_mass_inside_and_beyond_the_edge():
     assert beyond.supports == [[-1], [0]]
 
 
+def column(xs: list[float]) -> Scene:
+    """Long blocks stacked one on another, block i's centre at x = xs[i]."""
+    return Scene([Block(LONG, (x, 0.0, 0.1 + 0.2 * i)) for i, x in enumerate(xs)])
+
+
+def test_the_critical_block_is_the_lowest_whose_load_leaves_its_support():
+    top = analytic_judge(column([0.0, 0.0, 0.35]))  # only the top block is beyond its edge
+    assert top.critical_block == top.critical == 2 and top.critical_stack == [2]
+    # the middle block carries the top: {1, 2} has its centre 12.5 cm beyond the bottom block's
+    # edge, the top alone 15 cm beyond the middle's: the furthest out is the top, the tower fails at 1
+    both = analytic_judge(column([0.0, 0.2, 0.65]))
+    assert both.block_margins == pytest.approx([0.3 - 0.85 / 3, -0.125, -0.15])
+    assert both.critical == 2 and both.critical_block == 1 and both.critical_stack == [1, 2]
+    standing = analytic_judge(column([0.0, 0.0, 0.25]))  # stands; nearest to failing: the top, 5 cm in
+    assert standing.stable and standing.critical_block == standing.critical == 2
+    assert standing.critical_stack == [2] and standing.margin == pytest.approx(0.05)
+    side = Scene([*column([0.0, 0.35]).blocks, Block(LONG, (2.0, 0.0, 0.1)), Block(LONG, (2.0, 0.0, 0.3))])
+    assert analytic_judge(side).critical_stack == [1]  # a second column that stands changes nothing
+
+
 def test_harmonic_overhang_just_inside_and_just_beyond():
     n = 4
     inside, beyond = analytic_judge(harmonic(n, 0.99)), analytic_judge(harmonic(n, 1.01))

@@ -50,6 +50,81 @@ def test_top_block_falls_exactly_when_its_centre_is_beyond_the_edge(offset, stan
         assert result.first_exceeded[1] is not None and result.first_exceeded[0] is None
 
 
+def plain_bullet(
+    scene: Scene, params: PhysicsParams = PhysicsParams()
+) -> tuple[np.ndarray, list[float | None]]:
+    """Per-block displacement at T and first time beyond tau, from a plain pybullet loop: one
+    1 ms step at a time, every step checked (teeter steps 10 ms in 1 ms substeps, checks each 10 ms)."""
+    import pybullet as pb
+
+    cid = pb.connect(pb.DIRECT)
+    try:
+        pb.setGravity(0, 0, -9.81, physicsClientId=cid)
+        pb.setTimeStep(1.0 / params.hz, physicsClientId=cid)
+        plane = pb.createMultiBody(
+            0, pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=cid), physicsClientId=cid
+        )
+        bodies = [plane]
+        for b in scene.blocks:
+            shape = pb.createCollisionShape(
+                pb.GEOM_BOX, halfExtents=[s / 2 for s in b.size], physicsClientId=cid
+            )
+            bodies.append(
+                pb.createMultiBody(
+                    params.density * b.volume,
+                    shape,
+                    basePosition=b.position,
+                    baseOrientation=b.orientation,
+                    useMaximalCoordinates=True,
+                    physicsClientId=cid,
+                )
+            )
+        for body in bodies:
+            pb.changeDynamics(
+                body, -1, lateralFriction=params.friction, restitution=params.restitution, physicsClientId=cid
+            )
+        start = np.array([b.position for b in scene.blocks])
+        first: list[float | None] = [None] * len(scene.blocks)
+        for step in range(1, round(params.duration * params.hz) + 1):
+            pb.stepSimulation(physicsClientId=cid)
+            pos = np.array([pb.getBasePositionAndOrientation(b, physicsClientId=cid)[0] for b in bodies[1:]])
+            for k in np.nonzero(np.linalg.norm(pos - start, axis=1) > params.tau)[0]:
+                first[k] = step / params.hz if first[k] is None else first[k]
+        return np.linalg.norm(pos - start, axis=1), first
+    finally:
+        pb.disconnect(cid)
+
+
+@pytest.mark.parametrize(
+    "xs, moving",
+    [
+        ([0.0, 0.0, 0.35], [2]),  # the top block beyond its edge falls alone
+        ([0.0, 0.0, 0.4, 0.4], [2, 3]),  # the top two beyond the edge of the two under them
+        ([0.0, 0.1, 0.15], []),
+    ],
+)
+def test_per_block_labels_match_a_plain_pybullet_loop(xs, moving):
+    ours, (disp, first) = simulate(stack(xs)), plain_bullet(stack(xs))
+    assert ours.moved == moving == [int(k) for k in np.nonzero(disp > PhysicsParams().tau)[0]]
+    for k in range(len(xs)):
+        if k in moving:
+            assert ours.displacement[k] > 0.1 and disp[k] > 0.1  # where a fallen block lands is chaotic
+            # teeter checks every 10 ms, the plain loop every 1 ms: the times agree within a check
+            assert abs(ours.first_exceeded[k] - first[k]) <= 0.01 + 1e-9
+        else:
+            assert ours.displacement[k] < 1e-3 and disp[k] < 1e-3
+            assert ours.first_exceeded[k] is None and first[k] is None
+    assert set(ours.first_moved) <= set(moving) and bool(ours.first_moved) == bool(moving)
+
+
+def test_first_moved_is_every_block_at_the_earliest_time():
+    from teeter.physics import first_moved
+
+    assert first_moved([None, 0.31, 0.12, 0.12, float("nan")]) == [2, 3]
+    assert first_moved([None, None]) == [] and first_moved([]) == []
+    assert first_moved([0.5]) == [0]
+
+
 @pytest.mark.parametrize("scale, stands", [(0.9, True), (1.1, False)])
 def test_harmonic_overhang_inside_stands_and_beyond_falls(scale, stands):
     assert simulate(harmonic(4, scale)).stable is stands

@@ -128,7 +128,9 @@ def test_an_index_made_before_fall_masks_still_verifies_and_gains_them(source, t
     shutil.copytree(source, old)
     shutil.rmtree(old / "fall_masks")
     table = pq.read_table(old / "index.parquet")
-    table = table.drop_columns(["fall_mask", "fall_mask_sha256", "fall_mask_bytes"])
+    later = ["fall_mask", "fall_mask_sha256", "fall_mask_bytes"]
+    later += ["critical_block", "critical_stack", "first_moved"]
+    table = table.drop_columns(later)
     pq.write_table(table, old / "index.parquet")
     card = load_card(old)
     card["checksums"] = {"index.parquet": checksum(old / "index.parquet")}
@@ -138,6 +140,29 @@ def test_an_index_made_before_fall_masks_still_verifies_and_gains_them(source, t
     again = tmp_path / "again"
     rerender(old, again, workers=1, progress=False)  # the source has block masks: fall masks too
     assert load_index(again).equals(load_index(source))
+
+
+def test_each_fall_mask_is_its_block_mask_restricted_to_the_moved_blocks(source):
+    import io
+
+    import numpy as np
+    from PIL import Image
+
+    from teeter.baselines import analytic_judge
+    from teeter.scenes import scene_from_dict
+
+    df = load_index(source)
+    assert {0} < set(df["n_moved"])
+    for _, row in df.iterrows():
+        block = np.asarray(Image.open(source / row["mask"]))
+        fall = np.asarray(Image.open(io.BytesIO((source / row["fall_mask"]).read_bytes())))
+        assert fall.shape == block.shape == (SOURCE.size, SOURCE.size) and fall.dtype == np.uint8
+        assert np.array_equal(fall, np.where(np.isin(block - 1, list(row["moved"])) & (block > 0), 255, 0))
+        a = analytic_judge(scene_from_dict(json.loads(row["scene"])))
+        assert row["critical_block"] == a.critical_block and list(row["critical_stack"]) == a.critical_stack
+        exceeded = [t for t in row["first_exceeded"] if not np.isnan(t)]
+        want = [k for k, t in enumerate(row["first_exceeded"]) if exceeded and t == min(exceeded)]
+        assert list(row["first_moved"]) == want and bool(want) == (not row["stable"])
 
 
 def test_render_mask_flag_on_a_folder_and_on_a_scene_file(source, tmp_path, capsys):

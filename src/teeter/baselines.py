@@ -249,6 +249,13 @@ class AnalyticResult:
     block_margins: list[float]
     critical: int
     """The block whose load has the smallest margin."""
+    critical_block: int
+    """Where the tower first fails: the lowest block (bottom height, then index) whose load's
+    centre of mass is not inside its support (margin <= 0); for a tower judged stable, ``critical``
+    (where it comes nearest to failing). Unlike ``critical`` it names the base of the largest
+    failing sub-stack when several fail, not the one furthest out."""
+    critical_stack: list[int]
+    """The blocks of ``critical_block``'s load, ascending: the sub-stack that statics says falls."""
     tree: bool
     """Every block rests on exactly one block or the ground: then the verdict is exact."""
     supports: list[list[int]] = field(default_factory=list)
@@ -355,11 +362,15 @@ def analytic_judge(scene: Scene) -> AnalyticResult:
     whole = block_margins[loads.index(everything)] if everything in loads else margin(everything)
     critical = int(np.argmin(block_margins))
     tower = min(whole, block_margins[critical])
+    failing = [i for i in range(n) if block_margins[i] <= 0]
+    base = min(failing, key=lambda i: (boxes[i][0][2], i)) if failing else critical
     return AnalyticResult(
         stable=bool(tower > 0),
         margin=float(tower),
         block_margins=[float(m) for m in block_margins],
         critical=critical,
+        critical_block=base,
+        critical_stack=sorted(loads[base]),
         tree=all(len(u) == 1 for u in rests),
         supports=[[j for j, _ in u] for u in rests],
     )

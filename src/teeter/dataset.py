@@ -42,7 +42,7 @@ from . import __version__, versions
 from .camera import Camera
 from .errors import TeeterError
 from .files import atomic_path, atomic_write, checksum
-from .physics import CHECK_EVERY, PhysicsParams, SimResult, is_fragile, simulate
+from .physics import CHECK_EVERY, PhysicsParams, SimResult, first_moved, is_fragile, simulate
 from .rendering import DEFAULT_SIZE, render
 from .samplers import DEFAULT_SAMPLER, PaperParams, SamplerError, TowerParams, get_sampler
 from .scenes import GROUPS, Scene, block_rng, parse_group, scene_from_dict
@@ -810,7 +810,7 @@ def _index_rows(
         sim = r["sim"]
         scene = scene_from_dict(r["scene"], check=False)
         lo, hi = scene.bounds()
-        margin = margin_mm(scene)
+        statics = statics_columns(scene)
         out.append(
             {
                 "scene_id": r["scene_id"],
@@ -835,12 +835,12 @@ def _index_rows(
                 "n_moved": sim["n_moved"],
                 "max_displacement": sim["max_displacement"],
                 "fragile": sim["fragile"],
-                "margin": margin,
-                "near_edge": margin is not None and abs(margin) < NEAR_EDGE_MM,
+                **statics,
                 "moved": sim["moved"],
                 "displacement": sim["displacement"],
                 "rotation": sim["rotation"],
                 "first_exceeded": sim["first_exceeded"],
+                "first_moved": first_moved(sim["first_exceeded"]),
                 "final_positions": json.dumps(sim["final_positions"]),
                 "final_orientations": json.dumps(sim["final_orientations"]),
                 "scene": json.dumps(r["scene"]),
@@ -849,17 +849,24 @@ def _index_rows(
     return out
 
 
-def margin_mm(scene: Scene) -> float | None:
-    """The analytic stability margin of ``scene`` in mm, signed (positive: every sub-stack's centre
-    of mass is inside its support; :func:`teeter.baselines.analytic_judge`); None for a block in
-    the air (margin minus infinity)."""
+def statics_columns(scene: Scene) -> dict[str, Any]:
+    """The index columns that rigid-body statics gives ``scene`` (:func:`teeter.baselines.analytic_judge`):
+    ``margin`` in mm, signed (positive: every sub-stack's centre of mass is inside its support;
+    None for a block in the air, margin minus infinity), ``near_edge``, and where the tower first
+    fails, ``critical_block`` and its load ``critical_stack``."""
     from .baselines import analytic_judge
 
-    m = analytic_judge(scene).margin
-    return 1000 * m if np.isfinite(m) else None
+    a = analytic_judge(scene)
+    margin = 1000 * a.margin if np.isfinite(a.margin) else None
+    return {
+        "margin": margin,
+        "near_edge": margin is not None and abs(margin) < NEAR_EDGE_MM,
+        "critical_block": a.critical_block,
+        "critical_stack": a.critical_stack,
+    }
 
 
-def _index_schema(config: GenerateConfig) -> Any:
+def index_schema(config: GenerateConfig) -> Any:
     """The Arrow schema of index.parquet (column order as :func:`_index_rows` builds the rows)."""
     import pyarrow as pa
 
@@ -890,10 +897,13 @@ def _index_schema(config: GenerateConfig) -> Any:
             ("fragile", flag if config.nudges else pa.null()),
             ("margin", real),
             ("near_edge", flag),
+            ("critical_block", whole),
+            ("critical_stack", pa.list_(whole)),
             ("moved", pa.list_(whole)),
             ("displacement", pa.list_(real)),
             ("rotation", pa.list_(real)),
             ("first_exceeded", pa.list_(real)),
+            ("first_moved", pa.list_(whole)),
             ("final_positions", text),
             ("final_orientations", text),
             ("scene", text),
@@ -921,7 +931,7 @@ def write_index(
     import pyarrow.parquet as pq
 
     read = read or (lambda rel: (out / rel).read_bytes())
-    schema = _index_schema(config)
+    schema = index_schema(config)
     groups_card: dict[str, dict[str, Any]] = {}
     with atomic_path(out / "index.parquet") as tmp:
         with pq.ParquetWriter(tmp, schema) as writer:

@@ -10,6 +10,7 @@ restitution 0. A tower is unstable when any block's centre moved more than
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
@@ -72,10 +73,26 @@ class SimResult:
     def n_moved(self) -> int:
         return len(self.moved)
 
+    @property
+    def first_moved(self) -> list[int]:
+        """The blocks that moved first (:func:`first_moved`)."""
+        return first_moved(self.first_exceeded)
+
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["n_moved"] = self.n_moved
         return d
+
+
+def first_moved(first_exceeded: Sequence[float | None]) -> list[int]:
+    """The blocks whose displacement exceeded tau first: every block whose ``first_exceeded`` time
+    is the earliest (ties are common, blocks of one sub-stack crossing in the same 10 ms), in
+    block order; empty when none did. None and NaN (parquet's missing value) mean "never"."""
+    times = [(k, t) for k, t in enumerate(first_exceeded) if t is not None and not math.isnan(t)]
+    if not times:
+        return []
+    earliest = min(t for _, t in times)
+    return [k for k, t in times if t == earliest]
 
 
 def _quat_angle(q0: np.ndarray, q1: np.ndarray) -> np.ndarray:

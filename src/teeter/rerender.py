@@ -23,7 +23,16 @@ from typing import Any
 
 from . import __version__
 from .camera import Camera
-from .dataset import PICTURES, DatasetError, is_url, load_card, picture_path, read_file, sha256
+from .dataset import (
+    PICTURES,
+    DatasetError,
+    GenerateConfig,
+    is_url,
+    load_card,
+    picture_path,
+    read_file,
+    sha256,
+)
 from .files import atomic_path, atomic_write, checksum
 from .rendering import RenderError, render
 from .scenes import scene_from_dict
@@ -122,7 +131,7 @@ def rerender(
         },
         "seconds_last_run": round(time.time() - started, 1),
     }
-    index = _with_digests(_with_paths(index, paths), out)
+    index = _with_digests(_with_paths(_with_labels(index), paths), out)
     with atomic_path(out / "index.parquet") as tmp:
         with pq.ParquetWriter(tmp, index.schema) as writer:
             for part in _group_runs(index):
@@ -164,6 +173,32 @@ def _with_paths(index: Any, paths: list[dict[str, str | None]]) -> Any:
             else:
                 index = index.add_column(index.schema.get_field_index(previous) + 1, field, column)
             previous = name
+    return index
+
+
+def _with_labels(index: Any) -> Any:
+    """The index with the per-scene labels that teeter added after it was made (the analytic
+    margin, ``near_edge``, the critical block and sub-stack, the first blocks to move) computed
+    from the stored geometry and ``first_exceeded``, placed where :func:`teeter.dataset.generate`
+    puts them; an index that has them is returned as it is."""
+    import pyarrow as pa
+
+    from .dataset import index_schema, statics_columns
+    from .physics import first_moved
+
+    schema = index_schema(GenerateConfig(mask=True))
+    statics = ("margin", "near_edge", "critical_block", "critical_stack")
+    values: dict[str, list[Any]] = {}
+    if any(name not in index.column_names for name in statics):
+        scenes = index.column("scene").to_pylist()
+        rows = [statics_columns(scene_from_dict(json.loads(s), check=False)) for s in scenes]
+        values = {name: [r[name] for r in rows] for name in statics}
+    if "first_moved" not in index.column_names:
+        values["first_moved"] = [first_moved(f) for f in index.column("first_exceeded").to_pylist()]
+    for name in [n for n in schema.names if n in values and n not in index.column_names]:
+        before = schema.names[: schema.names.index(name)]
+        at = max((index.schema.get_field_index(n) for n in before if n in index.column_names), default=-1) + 1
+        index = index.add_column(at, schema.field(name), pa.array(values[name], schema.field(name).type))
     return index
 
 
