@@ -200,3 +200,19 @@ def test_the_fall_mask_is_the_block_mask_restricted_to_the_moving_blocks():
         stored = np.asarray(Image.open(io.BytesIO(pic.mask_png())))
         assert np.array_equal(fall_mask(stored, moved), fall)
     assert (np.asarray(Image.open(io.BytesIO(pic.fall_mask_png([2])))) == 255).sum() > 20
+
+
+def test_show_puts_the_fall_mask_beside_the_picture_and_the_final_state(tmp_path):
+    from teeter.physics import final_scene, simulate
+    from teeter.views import FALL_RGB, outcome_panels, show_scene
+
+    scene = Scene([Block((0.6, 0.2, 0.2), (0.0, 0.0, 0.1)), Block((0.6, 0.2, 0.2), (0.35, 0.0, 0.3))])
+    sim = simulate(scene)
+    assert sim.moved == [1]
+    camera = Camera()
+    titles, pictures = zip(*outcome_panels(scene, final_scene(scene, sim), sim.moved, size=64, camera=camera))
+    assert titles == ("t = 0", "fall mask: 1 block", "t = 2 s")
+    red = np.all(pictures[1] == FALL_RGB, axis=2)
+    assert np.array_equal(red, render(scene, 64, camera=camera).mask == 1) and red.sum() > 20
+    assert [t for t, _ in outcome_panels(scene, None, [], size=64, camera=camera)] == ["t = 0"]
+    assert Image.open(show_scene(scene, tmp_path / "s.png", sim=sim, size=64)).size[0] > 600

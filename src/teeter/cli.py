@@ -830,7 +830,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=cmd_render)
 
-    w = sub.add_parser("show", help="picture of one dataset scene with its label and final state")
+    w = sub.add_parser("show", help="picture of one dataset scene with its label, fall mask and final state")
     w.add_argument("data", help="dataset folder")
     w.add_argument("scene_id")
     w.add_argument("--out", default=None, help="PNG to write (default SCENE_ID.png)")

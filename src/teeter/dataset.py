@@ -1095,6 +1095,7 @@ def get_sim(data: str | Path, scene_id: str) -> dict[str, Any]:
         "scene": scene_from_dict(json.loads(row["scene"])),
         "stable": bool(row["stable"]),
         "n_moved": int(row["n_moved"]),
+        "moved": [int(k) for k in row["moved"]],
         "final_positions": json.loads(row["final_positions"]),
         "final_orientations": json.loads(row["final_orientations"]),
     }

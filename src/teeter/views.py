@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -11,7 +12,7 @@ from .dataset import get_sim, load_card, load_index
 from .errors import TeeterError
 from .files import atomic_path
 from .physics import SimResult, final_scene, simulate
-from .rendering import render
+from .rendering import fall_mask, render
 from .scenes import Scene
 
 
@@ -24,12 +25,13 @@ def show_scene(
     title: str = "",
     camera: Camera = Camera(),
 ) -> Path:
-    """Write a figure of ``scene`` with its label and, when it falls, its state at t = T.
+    """Write a figure of ``scene`` with its label and, when it falls, its fall mask (the blocks
+    that move) and its state at t = T.
 
     ``sim`` is simulated here when not given."""
     sim = sim or simulate(scene)
     final = None if sim.stable else final_scene(scene, sim)
-    return _outcome_figure(scene, final, sim.n_moved, out, size=size, title=title, camera=camera)
+    return _outcome_figure(scene, final, sim.moved, out, size=size, title=title, camera=camera)
 
 
 def show_dataset_scene(data: str | Path, scene_id: str, out: str | Path, size: int = 320) -> Path:
@@ -43,13 +45,36 @@ def show_dataset_scene(data: str | Path, scene_id: str, out: str | Path, size: i
     final = None
     if not rec["stable"]:
         final = scene.moved_to(rec["final_positions"], rec["final_orientations"])
-    return _outcome_figure(scene, final, rec["n_moved"], out, size=size, title=scene_id, camera=camera)
+    return _outcome_figure(scene, final, rec["moved"], out, size=size, title=scene_id, camera=camera)
+
+
+FALL_RGB = (214, 40, 40)
+"""The colour of the fall mask's pixels in ``teeter show``; the rest of the picture is greyed."""
+
+
+def outcome_panels(
+    scene: Scene, final: Scene | None, moved: Sequence[int], *, size: int, camera: Camera
+) -> list[tuple[str, np.ndarray]]:
+    """The pictures ``teeter show`` puts side by side (title, H x W x 3 uint8): the tower at t = 0
+    and, when it falls, its fall mask (the picture greyed, the pixels of the blocks in ``moved``
+    in :data:`FALL_RGB`: :func:`teeter.rendering.fall_mask` of the same rendering) and its state
+    at t = 2 s, all through one camera."""
+    start = render(scene, size, camera=camera)
+    panels = [("t = 0", start.rgb)]
+    if final is not None:
+        grey = start.rgb.mean(axis=2, keepdims=True) * 0.5 + 100
+        falls = fall_mask(start.mask + 1, moved)[..., None] > 0
+        tinted = np.where(falls, np.array(FALL_RGB, dtype=float), grey.repeat(3, axis=2))
+        blocks = f"{len(moved)} block{'' if len(moved) == 1 else 's'}"
+        panels.append((f"fall mask: {blocks}", tinted.astype(np.uint8)))
+        panels.append(("t = 2 s", render(final, size, frame=scene, camera=camera).rgb))
+    return panels
 
 
 def _outcome_figure(
     scene: Scene,
     final: Scene | None,
-    n_moved: int,
+    moved: Sequence[int],
     out: str | Path,
     *,
     size: int,
@@ -61,9 +86,8 @@ def _outcome_figure(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    panels = [("t = 0", render(scene, size, camera=camera).rgb)]
-    if final is not None:
-        panels.append(("t = 2 s", render(final, size, frame=scene, camera=camera).rgb))
+    n_moved = len(moved)
+    panels = outcome_panels(scene, final, moved, size=size, camera=camera)
     fig, axes = plt.subplots(1, len(panels), figsize=(3.2 * len(panels), 3.6), squeeze=False)
     for ax, (name, img) in zip(axes[0], panels):
         ax.imshow(img)
