@@ -42,8 +42,9 @@ def judged_to_fall(p_fall: Any, threshold: float = THRESHOLD) -> Any:
     return np.asarray(p_fall, dtype=float) >= threshold
 
 
-def wilson(k: int, n: int, z: float = Z95) -> tuple[float, float]:
-    """Wilson score interval for k successes in n trials; (0, 1) when n = 0."""
+def wilson(k: float, n: int, z: float = Z95) -> tuple[float, float]:
+    """Wilson score interval for k successes in n trials; (0, 1) when n = 0. ``k`` may be a sum
+    of probabilities (:func:`teeter.psychometric.curve`)."""
     if n == 0:
         return (0.0, 1.0)
     p = k / n
