@@ -280,7 +280,20 @@ def test_cli_baseline_and_simulate_noise(data, tmp_path, capsys):
     assert out.with_suffix(".md").exists()
     an = tmp_path / "an.json"
     assert cli.main(["baseline", "analytic", "--data", str(data), "--quiet", "--out", str(an)]) == 0
-    assert all(0 <= p["p_fall"] <= 1 and "margin" in p for p in json.loads(an.read_text())["predictions"])
+    done = json.loads(an.read_text())
+    assert all(0 <= p["p_fall"] <= 1 and "margin" in p for p in done["predictions"])
+    # the psychometric curve: the analytic judge's p_fall by margin bin, beside what fell
+    index = load_index(data).set_index("scene_id")
+    curve = done["psychometric"]
+    assert sum(b["n"] for b in curve) == len(done["predictions"])
+    for b in curve:
+        lo = -math.inf if b["lo"] is None else b["lo"]
+        hi = math.inf if b["hi"] is None else b["hi"]
+        inside = [p for p in done["predictions"] if lo < 1000 * p["margin"] <= hi]
+        assert b["n"] == len(inside) and b["p_fall"] == pytest.approx(np.mean([p["p_fall"] for p in inside]))
+        assert b["fell"] == pytest.approx(np.mean([not index.loc[p["scene_id"], "stable"] for p in inside]))
+    assert (tmp_path / "an-psychometric.png").stat().st_size > 1000
+    assert "an-psychometric.png" in an.with_suffix(".md").read_text()
     scene = tmp_path / "s.json"
     scene.write_text(two_blocks(0.4).to_json())
     capsys.readouterr()

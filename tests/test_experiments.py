@@ -226,7 +226,15 @@ def test_reproduce_writes_results_json_with_the_documented_shape(data: Path, tmp
     assert "69.9" in report and "86.9" in report and "93.2" in report
     page = (out / "report.html").read_text()
     # the headline; intra and general: the paper's grid and the per-group table; cross; pilot
-    assert page.count("<table>") == 1 + 2 + 1 + 2 + 1 and page.count("data:image/png;base64,") == 2
+    # figures: by_parameter for intra and general, a psychometric curve for each of the four
+    assert page.count("<table>") == 1 + 2 + 1 + 2 + 1 and page.count("data:image/png;base64,") == 2 + 4
+    assert report.count("Psychometric curve, CNN") == 4
+    general_json = json.loads((out / "general" / "results.json").read_text())
+    (curve,) = general_json["psychometric"].values()
+    assert sum(b["n"] for b in curve) == int(tests.sum()) - int(index["margin"].isna().sum())
+    assert set(json.loads((out / "intra" / "results.json").read_text())["psychometric"]) == {
+        f"CNN {g}" for g in GROUPS
+    }
     for part in ("intra", "cross", "general", "pilot"):
         for ext in ("md", "csv", "tex"):
             assert (out / part / f"table.{ext}").stat().st_size > 0

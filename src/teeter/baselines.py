@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 
 from . import paper, report, versions
 from .errors import TeeterError
@@ -577,6 +578,11 @@ def evaluate(
     }
     if fit is not None:
         out["fit"] = fit
+    if "margin" in df.columns:
+        from . import psychometric
+
+        joined = psychometric.join(pd.DataFrame(preds), df, f"{method} predictions")
+        out["psychometric"] = psychometric.records(psychometric.curve_of(joined))
     out["data"] = str(data)
     out["command"] = command
     out["versions"] = versions("numpy", "scipy", "pybullet")
@@ -665,13 +671,26 @@ def write_results(out: str | Path, result: dict[str, Any]) -> tuple[Path, Path]:
     md = out.with_suffix(".md")
     try:
         atomic_write(out, (json.dumps(result, indent=1) + "\n").encode())
-        report.write(_report(result), md)
+        figure = None
+        if result.get("psychometric"):
+            figure = out.with_name(f"{out.stem}-psychometric.png")
+            _plot_psychometric(result, figure)
+        report.write(_report(result, figure), md)
     except OSError as e:
         raise BaselineError(f"cannot write {out}: {e.strerror}") from None
     return out, md
 
 
-def _report(result: dict[str, Any]) -> list[report.Block]:
+def _plot_psychometric(result: dict[str, Any], path: Path) -> None:
+    """The baseline's psychometric curve (its p_fall by analytic margin) as a PNG at ``path``."""
+    from . import psychometric
+
+    table = pd.DataFrame(result["psychometric"]).astype(float)
+    title = f"{result['model']} on {Path(result['data']).name} ({result['parameters']['split']} split)"
+    psychometric.plot({result["model"]: table}, path, title)
+
+
+def _report(result: dict[str, Any], psychometric_png: Path | None = None) -> list[report.Block]:
     p = result["parameters"]
     blocks: list[report.Block] = [
         report.Heading(f"{result['model']} on {result['data']} ({p['split']} split)")
@@ -697,6 +716,12 @@ def _report(result: dict[str, Any]) -> list[report.Block]:
         grid_table(result),
         group_table(result),
     ]
+    if psychometric_png is not None:
+        from . import psychometric
+
+        table = {result["model"]: pd.DataFrame(result["psychometric"]).astype(float)}
+        caption = psychometric.caption(result["model"], table)
+        blocks.append(report.Figure(psychometric_png.name, caption, psychometric_png))
     return blocks
 
 

@@ -24,7 +24,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
-from . import __version__, paper, results
+from . import __version__, paper, psychometric, results
 from .dataset import GenerateConfig, load_card, load_index
 from .models import DEFAULT_MODEL
 from .results import SHOWN, Shown, cell, write_json
@@ -272,8 +272,10 @@ def run_setup(setup: Setup, ec: ExperimentConfig, progress: Progress | None = No
     bar = progress or Progress(ec, [(setup, specs)])
     out = Path(ec.out) / setup.name
     result: dict[str, Any] = {"cells": {}, "runs": {}}
+    folders: dict[str, Path] = {}
     for i, spec in enumerate(specs, start=1):
         cfg = ec.train_config(out / "runs" / spec.name, spec.train, spec.test, **spec.over)
+        folders[spec.name] = Path(cfg.out)
         bar.stage(f"{setup.name} {i}/{len(specs)}: {spec.name}")
         ev = finished_run(cfg)
         reused = ev is not None
@@ -293,7 +295,7 @@ def run_setup(setup: Setup, ec: ExperimentConfig, progress: Progress | None = No
     result["groups"] = tuple(dict.fromkeys(g for s in specs for g in (*s.train, *s.test)))
     if progress is None:
         bar.close()
-    return _finish(setup, ec, result)
+    return _finish(setup, ec, result, folders)
 
 
 def run_experiments(ec: ExperimentConfig, which: str = "all") -> dict[str, dict[str, Any]]:
@@ -324,10 +326,16 @@ def _summary(done: dict[str, dict[str, Any]], ec: ExperimentConfig) -> dict[str,
 # --- writing an experiment's folder -------------------------------------------------------
 
 
-def _finish(setup: Setup, ec: ExperimentConfig, result: dict[str, Any]) -> dict[str, Any]:
+def _finish(
+    setup: Setup, ec: ExperimentConfig, result: dict[str, Any], folders: dict[str, Path]
+) -> dict[str, Any]:
     out = Path(ec.out) / setup.name
     result["config"] = json.loads(json.dumps(asdict(ec)))
     result["figures"] = results.write_tables(setup, result, out, Path(ec.out))
+    curves = results.psychometric_curves(setup, folders, load_index(ec.data))
+    if curves:
+        result["psychometric"] = {label: psychometric.records(t) for label, t in curves.items()}
+        result["figures"].append(results.plot_psychometric(setup, curves, out, Path(ec.out)))
     write_json(out / "results.json", result)
     return result
 

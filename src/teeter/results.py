@@ -340,6 +340,37 @@ def plot_parameters(shown: Shown, cells: dict[str, Any], out: Path) -> list[Path
     return [path]
 
 
+MAX_CURVES = 6
+"""An experiment with more runs than this is drawn as one psychometric curve, its runs pooled."""
+
+
+def psychometric_curves(
+    shown: Shown, folders: dict[str, Path], index: pd.DataFrame
+) -> dict[str, pd.DataFrame]:
+    """The psychometric curve of each run's test predictions (``folders``: run name -> run folder),
+    joined to the dataset ``index`` by scene id; one curve of all runs pooled when there are more
+    than :data:`MAX_CURVES`. Empty when the index has no margins (a dataset made before them)."""
+    from . import psychometric
+
+    if "margin" not in index.columns or not folders:
+        return {}
+    joined = {
+        name: psychometric.join(read_predictions(f)[0], index, f"{name} predictions")
+        for name, f in folders.items()
+    }
+    if len(joined) > MAX_CURVES:
+        joined = {f"{len(joined)} runs pooled": pd.concat(list(joined.values()), ignore_index=True)}
+    return {f"CNN {name}": psychometric.curve_of(j) for name, j in joined.items()}
+
+
+def plot_psychometric(shown: Shown, curves: dict[str, pd.DataFrame], out: Path, base: Path) -> str:
+    """``out/psychometric.png`` of ``curves`` (:func:`psychometric_curves`); its path relative to ``base``."""
+    from . import psychometric
+
+    path = psychometric.plot(curves, out / "psychometric.png", f"{shown.title}: p_fall by analytic margin")
+    return str(path.relative_to(base))
+
+
 def _mean(xs: Sequence[float]) -> float:
     return sum(xs) / len(xs) if xs else float("nan")
 
@@ -580,8 +611,18 @@ def experiment_sections(results: dict[str, dict[str, Any]], base: Path) -> list[
             if four:
                 text += f" Over the 4-block groups: {percent(aggregate(four).mean)}."
             blocks.append(Paragraph(text))
-        blocks += [Figure(fig, fig, base / fig) for fig in res.get("figures", [])]
+        blocks += [Figure(fig, _caption(fig, res), base / fig) for fig in res.get("figures", [])]
     return blocks
+
+
+def _caption(fig: str, result: dict[str, Any]) -> str:
+    """The caption of one of an experiment's figures (its path, for all but the psychometric one)."""
+    from . import psychometric
+
+    if Path(fig).name != "psychometric.png" or not result.get("psychometric"):
+        return fig
+    tables = {label: pd.DataFrame(rows).astype(float) for label, rows in result["psychometric"].items()}
+    return psychometric.caption("CNN", tables)
 
 
 READING = (
