@@ -780,6 +780,17 @@ def test_analysis_gives_the_hand_worked_numbers(
         assert (out / "figures" / f"{fig}.png").stat().st_size > 1000
         assert f"figures/{fig}.png" in md and f"figures/{fig}.png" in html
     assert not (out / "figures" / "gallery_model_false_unstable.png").exists()
+    # psychometric: ratings 5 3 4 1 / 5 4 2 1 as p_fall 0 .5 .25 1 / 0 .25 .75 1, summing to 3.75
+    people, machine = (
+        s["psychometric"]["people (rating as p_fall)"],
+        s["psychometric"]["model (rated scenes)"],
+    )
+    assert sum(b["n"] for b in people) == 8 == sum(b["n"] for b in machine)
+    assert sum(b["n"] * b["p_fall"] for b in people) == pytest.approx(3.75)
+    assert sum(b["n"] * b["p_fall"] for b in machine) == pytest.approx(
+        4 - (0.9 + 0.3 + 0.1 + 0.75 + 0.95 + 0.7 + 0.35 + 0.1) + 4
+    )
+    assert "figures/psychometric.png" in md and "Psychometric curve, people" in md
 
 
 def test_analyze_cli_reruns_as_the_study_goes_on(rated, tmp_path: Path, capsys) -> None:

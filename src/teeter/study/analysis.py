@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from .. import __version__, paper
+from .. import __version__, paper, psychometric
 from ..files import atomic_path, atomic_write
 from ..report import MISSING, Block, Figure, Heading, Paragraph, Table, percent
 from ..report import write as write_report
@@ -146,6 +146,12 @@ def analyze(
     with closing(connect(db)) as con:
         pictures = study_pictures(con, db, data)
     figures = _figures(per_param, hist_h, hist_m, with_p, galleries, pictures, figs, gallery)
+    curves, why_not = _psychometric(ans, model, data or meta.get("data"))
+    summary["psychometric"] = {k: psychometric.records(t) for k, t in curves.items()} or why_not
+    if curves:
+        title = "People" + (" and the model" if model else "") + ": p_fall by analytic margin"
+        png = psychometric.plot(curves, figs / "psychometric.png", title)
+        figures["psychometric"] = f"figures/{png.name}"
     table = pd.DataFrame(per_group)
     for rater, r in raters.items():
         table[rater] = [x["accuracy"] for x in r["per_group"]]
@@ -306,6 +312,31 @@ def _figures(
     return made
 
 
+def _psychometric(
+    ans: pd.DataFrame, model: bool, data: str | Path | None
+) -> tuple[dict[str, pd.DataFrame], str | None]:
+    """People's psychometric curve (each answer's rating as p_fall, :data:`HUMAN_P_FALL`) and, with
+    predictions, the model's on the same rated scenes, by the margins in the study's dataset; or
+    no curves and why (a dataset that cannot be read, or one made before margins)."""
+    from ..dataset import load_index
+    from ..errors import TeeterError
+
+    try:
+        index = load_index(data) if data else None
+    except (TeeterError, OSError) as e:
+        return {}, f"no psychometric curve: the study's dataset cannot be read ({e})"
+    if index is None or "margin" not in index.columns:
+        return {}, "no psychometric curve: the study's dataset records no margins"
+    people = ans.assign(p_fall=ans["rating"].astype(int).map(psychometric.HUMAN_P_FALL))
+    curves = {"people (rating as p_fall)": psychometric.curve_of(psychometric.join(people, index, "ratings"))}
+    if model and ans["p_fall"].notna().any():
+        scenes = ans[ans["p_fall"].notna()].drop_duplicates("scene_id")
+        curves["model (rated scenes)"] = psychometric.curve_of(
+            psychometric.join(scenes, index, "predictions")
+        )
+    return curves, None
+
+
 def _save(fig: Any, path: Path) -> str:
     import matplotlib.pyplot as plt
 
@@ -401,6 +432,19 @@ def _report_blocks(
         rows.append([names[k], str(s["histogram"]["human"][k]), bounds[k], str(hm[k]) if hm else MISSING])
     b.append(_table(rows))
     b.append(Figure(figures["histograms"], "Human rating distribution (left) and model confidence (right)"))
+    if "psychometric" in figures:
+        tables = {k: pd.DataFrame(v).astype(float) for k, v in s["psychometric"].items()}
+        b.append(Heading("Psychometric curve", 2))
+        b.append(
+            Paragraph(
+                "Each answer's rating as a fall probability (1 -> 1, 2 -> 0.75, 3 -> 0.5, 4 -> 0.25, "
+                "5 -> 0), binned by the tower's signed analytic margin: a judge that sees statics "
+                "answers *falls* below 0 mm and *stands* above."
+            )
+        )
+        b.append(Figure(figures["psychometric"], psychometric.caption("people", tables)))
+    elif isinstance(s.get("psychometric"), str):
+        b.append(Paragraph(s["psychometric"].capitalize() + "."))
     if model:
         b.append(Heading("Correlation between human and model predictions", 2))
         b.append(
