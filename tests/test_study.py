@@ -788,7 +788,7 @@ def test_analysis_gives_the_hand_worked_numbers(
     assert sum(b["n"] for b in people) == 8 == sum(b["n"] for b in machine)
     assert sum(b["n"] * b["p_fall"] for b in people) == pytest.approx(3.75)
     assert sum(b["n"] * b["p_fall"] for b in machine) == pytest.approx(
-        4 - (0.9 + 0.3 + 0.1 + 0.75 + 0.95 + 0.7 + 0.35 + 0.1) + 4
+        8 - (0.9 + 0.3 + 0.1 + 0.75 + 0.95 + 0.7 + 0.35 + 0.1)  # 8 scenes, p_fall = 1 - P(stable)
     )
     assert "figures/psychometric.png" in md and "Psychometric curve, people" in md
 
