@@ -57,14 +57,14 @@ def figures(data: str, cnn: list[str], baselines: list[str], out: Path) -> None:
     families: list[tuple[str, str, pd.DataFrame]] = []
     for path in cnn:
         preds, found = read_predictions(path)
-        families.append(("cnn", f"CNN ({found.parent.name})", preds))
+        families.append(("cnn", f"CNN ({found.parent.parent.parent.name}/{found.parent.name})", preds))
     for path in baselines:
         result = json.loads(Path(path).read_text())
         name = result["parameters"]["method"]
         families.append((name, result["model"], pd.DataFrame(result["predictions"])))
     for name, label, preds in families:
         table = psychometric.curve_of(psychometric.join(preds, index))
-        png = psychometric.plot({label: table}, out / f"{name}.png", f"{label} on {Path(data).name}")
+        png = psychometric.plot({label: table}, out / f"{name}.png", f"{label}, test scenes of {data}")
         summary[name] = {"label": label, "curve": psychometric.records(table)}
         print(png)
         print(table.round(3).to_string(index=False))

@@ -66,6 +66,7 @@ def curve(
         n = int(sel.sum())
         if not n:
             continue
+        mean = float(p[sel].mean())
         low, high = wilson(float(p[sel].sum()), n)
         rows.append(
             {
@@ -73,9 +74,9 @@ def curve(
                 "hi": edges[k + 1],
                 "n": n,
                 "margin": float(np.median(m[sel])),
-                "p_fall": float(p[sel].mean()),
-                "ci_low": low,
-                "ci_high": high,
+                "p_fall": mean,
+                "ci_low": min(low, mean),  # the interval holds the mean; min/max undo rounding at 0 and 1
+                "ci_high": max(high, mean),
                 "fell": float(f[sel].mean()),
             }
         )
