@@ -121,7 +121,8 @@ def rerender(
         **card,
         "name": out.name,
         "made_by": f"teeter {__version__}",
-        "command": command or f"teeter render {source} --out {out} --size {size}",
+        "command": command
+        or f"teeter render {source} --out {out} --size {size}" + (" --mask" if masks else ""),
         "parameters": {**params, "size": size, "camera": asdict(camera), "mask": masks},
         "rerendered_from": {
             "source": str(source),
