@@ -7,7 +7,7 @@ import pandas as pd
 import pytest
 from PIL import Image
 
-from teeter.psychometric import PsychometricError, curve, curve_of, join, plot, records
+from teeter.psychometric import PsychometricError, curve, curve_of, from_records, join, plot, records
 
 Z2 = 1.959963984540054**2
 
@@ -30,6 +30,8 @@ def test_binning_and_intervals_on_a_hand_worked_case():
     assert (t["ci_low"][0], t["ci_high"][0]) == pytest.approx((centre - half, centre + half))
     assert all(lo <= p <= hi for lo, p, hi in zip(t["ci_low"], t["p_fall"], t["ci_high"]))
     assert records(t)[0]["lo"] is None and records(t)[-1]["hi"] is None
+    back = from_records(records(t))
+    assert back.drop(columns=["lo", "hi"]).equals(t.drop(columns=["lo", "hi"]).astype(float))
     ones = curve([-9.0] * 7, [1.0] * 7)  # all sure: the interval still holds the mean
     assert ones["ci_high"][0] == 1.0 and ones["ci_low"][0] < 1.0
 

@@ -685,7 +685,7 @@ def _plot_psychometric(result: dict[str, Any], path: Path) -> None:
     """The baseline's psychometric curve (its p_fall by analytic margin) as a PNG at ``path``."""
     from . import psychometric
 
-    table = pd.DataFrame(result["psychometric"]).astype(float)
+    table = psychometric.from_records(result["psychometric"])
     title = f"{result['model']} on {Path(result['data']).name} ({result['parameters']['split']} split)"
     psychometric.plot({result["model"]: table}, path, title)
 
@@ -719,7 +719,7 @@ def _report(result: dict[str, Any], psychometric_png: Path | None = None) -> lis
     if psychometric_png is not None:
         from . import psychometric
 
-        table = {result["model"]: pd.DataFrame(result["psychometric"]).astype(float)}
+        table = {result["model"]: psychometric.from_records(result["psychometric"])}
         caption = psychometric.caption(result["model"], table)
         blocks.append(report.Figure(psychometric_png.name, caption, psychometric_png))
     return blocks

@@ -332,7 +332,7 @@ def _finish(
     out = Path(ec.out) / setup.name
     result["config"] = json.loads(json.dumps(asdict(ec)))
     result["figures"] = results.write_tables(setup, result, out, Path(ec.out))
-    curves = results.psychometric_curves(setup, folders, load_index(ec.data))
+    curves = results.psychometric_curves(folders, load_index(ec.data))
     if curves:
         result["psychometric"] = {label: psychometric.records(t) for label, t in curves.items()}
         result["figures"].append(results.plot_psychometric(setup, curves, out, Path(ec.out)))

@@ -116,6 +116,11 @@ def records(table: pd.DataFrame) -> list[dict[str, Any]]:
     return out
 
 
+def from_records(rows: Sequence[dict[str, Any]]) -> pd.DataFrame:
+    """A curve back from :func:`records` (None as NaN)."""
+    return pd.DataFrame(list(rows), columns=list(COLUMNS)).astype(float)
+
+
 def plot(curves: Mapping[str, pd.DataFrame], out: str | Path, title: str) -> Path:
     """Draw ``curves`` (label -> :func:`curve` table) on one axis, margin on a symmetric log
     scale, with the share that fell in Bullet from the first curve's towers (dashed) and the edge

@@ -344,9 +344,7 @@ MAX_CURVES = 6
 """An experiment with more runs than this is drawn as one psychometric curve, its runs pooled."""
 
 
-def psychometric_curves(
-    shown: Shown, folders: dict[str, Path], index: pd.DataFrame
-) -> dict[str, pd.DataFrame]:
+def psychometric_curves(folders: dict[str, Path], index: pd.DataFrame) -> dict[str, pd.DataFrame]:
     """The psychometric curve of each run's test predictions (``folders``: run name -> run folder),
     joined to the dataset ``index`` by scene id; one curve of all runs pooled when there are more
     than :data:`MAX_CURVES`. Empty when the index has no margins (a dataset made before them)."""
@@ -621,7 +619,7 @@ def _caption(fig: str, result: dict[str, Any]) -> str:
 
     if Path(fig).name != "psychometric.png" or not result.get("psychometric"):
         return fig
-    tables = {label: pd.DataFrame(rows).astype(float) for label, rows in result["psychometric"].items()}
+    tables = {label: psychometric.from_records(rows) for label, rows in result["psychometric"].items()}
     return psychometric.caption("CNN", tables)
 
 

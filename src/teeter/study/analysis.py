@@ -328,12 +328,17 @@ def _psychometric(
     if index is None or "margin" not in index.columns:
         return {}, "no psychometric curve: the study's dataset records no margins"
     people = ans.assign(p_fall=ans["rating"].astype(int).map(psychometric.HUMAN_P_FALL))
-    curves = {"people (rating as p_fall)": psychometric.curve_of(psychometric.join(people, index, "ratings"))}
-    if model and ans["p_fall"].notna().any():
-        scenes = ans[ans["p_fall"].notna()].drop_duplicates("scene_id")
-        curves["model (rated scenes)"] = psychometric.curve_of(
-            psychometric.join(scenes, index, "predictions")
-        )
+    try:
+        curves = {
+            "people (rating as p_fall)": psychometric.curve_of(psychometric.join(people, index, "ratings"))
+        }
+        if model and ans["p_fall"].notna().any():
+            scenes = ans[ans["p_fall"].notna()].drop_duplicates("scene_id")
+            curves["model (rated scenes)"] = psychometric.curve_of(
+                psychometric.join(scenes, index, "predictions")
+            )
+    except psychometric.PsychometricError as e:
+        return {}, f"no psychometric curve: {e}"
     return curves, None
 
 
@@ -433,7 +438,7 @@ def _report_blocks(
     b.append(_table(rows))
     b.append(Figure(figures["histograms"], "Human rating distribution (left) and model confidence (right)"))
     if "psychometric" in figures:
-        tables = {k: pd.DataFrame(v).astype(float) for k, v in s["psychometric"].items()}
+        tables = {k: psychometric.from_records(v) for k, v in s["psychometric"].items()}
         b.append(Heading("Psychometric curve", 2))
         b.append(
             Paragraph(
