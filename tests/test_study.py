@@ -1009,3 +1009,13 @@ def test_a_real_ipe_baseline_answers_the_study(rated, data: Path, tmp_path: Path
     r = s["model_raters"]["model:ipe(sigma=0)"]
     assert [x["accuracy"] for x in r["per_group"]] == [100.0, 100.0] and r["images"] == 8
     assert r["histogram"][1:4] == [0, 0, 0] and r["histogram"][0] == r["histogram"][4] == 4
+
+
+def test_analyze_says_why_there_is_no_psychometric_curve(rated, tmp_path: Path) -> None:
+    db, run, _ = rated
+    out = tmp_path / "no-curve"
+    report = analyze(db, out, run, data=tmp_path / "gone")
+    s = json.loads((out / "summary.json").read_text())
+    assert s["psychometric"].startswith("no psychometric curve: the study's dataset cannot be read")
+    assert "No psychometric curve" in report.read_text()
+    assert not (out / "figures" / "psychometric.png").exists()
