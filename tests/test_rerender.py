@@ -178,3 +178,21 @@ def test_render_mask_flag_on_a_folder_and_on_a_scene_file(source, tmp_path, caps
     err = capsys.readouterr().err
     assert len(err.splitlines()) == 1 and "--mask needs a PNG path" in err
     assert not (tmp_path / "s.png").exists()
+
+
+def test_a_missing_fall_mask_is_named_by_verify_and_made_again_by_a_rerun(source, tmp_path):
+    import shutil
+
+    copy = tmp_path / "copy"
+    shutil.copytree(source, copy)
+    rel = load_index(copy)["fall_mask"].iloc[-1]
+    want = (copy / rel).read_bytes()
+    (copy / rel).unlink()
+    assert verify(copy) == [f"{rel}: missing"]
+    generate(copy, SOURCE, workers=1, progress=False)
+    assert (copy / rel).read_bytes() == want
+    assert (copy / "index.parquet").read_bytes() == (source / "index.parquet").read_bytes()
+    (copy / rel).write_bytes(want[:-1] + bytes([want[-1] ^ 1]))
+    assert verify(copy) == [] and verify(copy, full=True) == [
+        f"{rel}: contents differ from the SHA-256 in the index"
+    ]
