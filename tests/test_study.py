@@ -784,6 +784,17 @@ def test_analysis_gives_the_hand_worked_numbers(
         assert (out / "figures" / f"{fig}.png").stat().st_size > 1000
         assert f"figures/{fig}.png" in md and f"figures/{fig}.png" in html
     assert not (out / "figures" / "gallery_model_false_unstable.png").exists()
+    # psychometric: ratings 5 3 4 1 / 5 4 2 1 as p_fall 0 .5 .25 1 / 0 .25 .75 1, summing to 3.75
+    people, machine = (
+        s["psychometric"]["people (rating as p_fall)"],
+        s["psychometric"]["model (rated scenes)"],
+    )
+    assert sum(b["n"] for b in people) == 8 == sum(b["n"] for b in machine)
+    assert sum(b["n"] * b["p_fall"] for b in people) == pytest.approx(3.75)
+    assert sum(b["n"] * b["p_fall"] for b in machine) == pytest.approx(
+        8 - (0.9 + 0.3 + 0.1 + 0.75 + 0.95 + 0.7 + 0.35 + 0.1)  # 8 scenes, p_fall = 1 - P(stable)
+    )
+    assert "figures/psychometric.png" in md and "Psychometric curve, people" in md
 
 
 def test_analyze_cli_reruns_as_the_study_goes_on(rated, tmp_path: Path, capsys) -> None:
@@ -1212,3 +1223,13 @@ def test_ask_first_block_on_a_dataset_without_first_exceeded_is_one_line(
     assert "has no per-block first_exceeded column" in err and "--ask-first-block" in err
     assert err.count("\n") == 1 and list(out.iterdir()) == []
     assert cli.main(base) == 0, "without the question such a dataset is still fine"
+
+
+def test_analyze_says_why_there_is_no_psychometric_curve(rated, tmp_path: Path) -> None:
+    db, run, _ = rated
+    out = tmp_path / "no-curve"
+    report = analyze(db, out, run, data=tmp_path / "gone")
+    s = json.loads((out / "summary.json").read_text())
+    assert s["psychometric"].startswith("no psychometric curve: the study's dataset cannot be read")
+    assert "No psychometric curve" in report.read_text()
+    assert not (out / "figures" / "psychometric.png").exists()

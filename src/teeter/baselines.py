@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 
 from . import paper, report, versions
 from .errors import TeeterError
@@ -249,6 +250,13 @@ class AnalyticResult:
     block_margins: list[float]
     critical: int
     """The block whose load has the smallest margin."""
+    critical_block: int
+    """Where the tower first fails: the lowest block (bottom height, then index) whose load's
+    centre of mass is not inside its support (margin <= 0); for a tower judged stable, ``critical``
+    (where it comes nearest to failing). Unlike ``critical`` it names the base of the largest
+    failing sub-stack when several fail, not the one furthest out."""
+    critical_stack: list[int]
+    """The blocks of ``critical_block``'s load, ascending: the sub-stack that statics says falls."""
     tree: bool
     """Every block rests on exactly one block or the ground: then the verdict is exact."""
     supports: list[list[int]] = field(default_factory=list)
@@ -355,11 +363,15 @@ def analytic_judge(scene: Scene) -> AnalyticResult:
     whole = block_margins[loads.index(everything)] if everything in loads else margin(everything)
     critical = int(np.argmin(block_margins))
     tower = min(whole, block_margins[critical])
+    failing = [i for i in range(n) if block_margins[i] <= 0]
+    base = min(failing, key=lambda i: (boxes[i][0][2], i)) if failing else critical
     return AnalyticResult(
         stable=bool(tower > 0),
         margin=float(tower),
         block_margins=[float(m) for m in block_margins],
         critical=critical,
+        critical_block=base,
+        critical_stack=sorted(loads[base]),
         tree=all(len(u) == 1 for u in rests),
         supports=[[j for j, _ in u] for u in rests],
     )
@@ -566,6 +578,11 @@ def evaluate(
     }
     if fit is not None:
         out["fit"] = fit
+    if "margin" in df.columns:
+        from . import psychometric
+
+        joined = psychometric.join(pd.DataFrame(preds), df, f"{method} predictions")
+        out["psychometric"] = psychometric.records(psychometric.curve_of(joined))
     out["data"] = str(data)
     out["command"] = command
     out["versions"] = versions("numpy", "scipy", "pybullet")
@@ -654,13 +671,26 @@ def write_results(out: str | Path, result: dict[str, Any]) -> tuple[Path, Path]:
     md = out.with_suffix(".md")
     try:
         atomic_write(out, (json.dumps(result, indent=1) + "\n").encode())
-        report.write(_report(result), md)
+        figure = None
+        if result.get("psychometric"):
+            figure = out.with_name(f"{out.stem}-psychometric.png")
+            _plot_psychometric(result, figure)
+        report.write(_report(result, figure), md)
     except OSError as e:
         raise BaselineError(f"cannot write {out}: {e.strerror}") from None
     return out, md
 
 
-def _report(result: dict[str, Any]) -> list[report.Block]:
+def _plot_psychometric(result: dict[str, Any], path: Path) -> None:
+    """The baseline's psychometric curve (its p_fall by analytic margin) as a PNG at ``path``."""
+    from . import psychometric
+
+    table = psychometric.from_records(result["psychometric"])
+    title = f"{result['model']} on {Path(result['data']).name} ({result['parameters']['split']} split)"
+    psychometric.plot({result["model"]: table}, path, title)
+
+
+def _report(result: dict[str, Any], psychometric_png: Path | None = None) -> list[report.Block]:
     p = result["parameters"]
     blocks: list[report.Block] = [
         report.Heading(f"{result['model']} on {result['data']} ({p['split']} split)")
@@ -686,6 +716,12 @@ def _report(result: dict[str, Any]) -> list[report.Block]:
         grid_table(result),
         group_table(result),
     ]
+    if psychometric_png is not None:
+        from . import psychometric
+
+        table = {result["model"]: psychometric.from_records(result["psychometric"])}
+        caption = psychometric.caption(result["model"], table)
+        blocks.append(report.Figure(psychometric_png.name, caption, psychometric_png))
     return blocks
 
 
