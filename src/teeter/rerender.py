@@ -44,9 +44,11 @@ def rerender(
     workers: int | None = None,
     progress: bool = True,
     command: str | None = None,
+    mask: bool = False,
 ) -> Path:
     """Write the dataset ``source`` re-rendered at ``size`` px through ``camera`` (each defaults to
-    the source's) into the folder ``out``; return the path of its index."""
+    the source's) into the folder ``out``; return the path of its index. ``mask=True`` also draws a
+    block-id mask (``masks/<group>/<scene_id>.png``) for every scene the source has none for."""
     import io
 
     import pyarrow.parquet as pq
@@ -69,7 +71,12 @@ def rerender(
     index_bytes = read_file(source, "index.parquet")
     if out.exists() and not out.is_dir():
         raise DatasetError(f"`out` {out} is a file; a re-render goes to a new folder")
-    claim = {"source": str(source), "size": size, "camera": asdict(camera)}
+    claim = {
+        "source": str(source),
+        "size": size,
+        "camera": asdict(camera),
+        **({"mask": True} if mask else {}),
+    }
     claim_path = out / "work" / "rerender.json"
     if claim_path.exists():
         if json.loads(claim_path.read_text()) != claim:
@@ -80,7 +87,10 @@ def rerender(
         raise DatasetError(f"{out} is not empty; a re-render goes to a new folder")
     else:
         atomic_write(claim_path, (json.dumps(claim, indent=2) + "\n").encode())
-    table = pq.read_table(io.BytesIO(index_bytes), columns=["image", "mask", "scene"]).to_pydict()
+    source_index = pq.read_table(io.BytesIO(index_bytes))
+    if mask:
+        source_index = _with_mask_paths(source_index)
+    table = source_index.select(["image", "mask", "scene"]).to_pydict()
     todo = [
         (image, mask, scene)
         for image, mask, scene in zip(table["image"], table["mask"], table["scene"], strict=True)
@@ -107,7 +117,12 @@ def rerender(
         "name": out.name,
         "made_by": f"teeter {__version__}",
         "command": command or f"teeter render {source} --out {out} --size {size}",
-        "parameters": {**params, "size": size, "camera": asdict(camera)},
+        "parameters": {
+            **params,
+            "size": size,
+            "camera": asdict(camera),
+            "mask": bool(params.get("mask")) or mask,
+        },
         "rerendered_from": {
             "source": str(source),
             "command": card.get("command"),
@@ -116,7 +131,7 @@ def rerender(
         },
         "seconds_last_run": round(time.time() - started, 1),
     }
-    index = _with_digests(pq.read_table(io.BytesIO(index_bytes)), out)
+    index = _with_digests(source_index, out)
     with atomic_path(out / "index.parquet") as tmp:
         with pq.ParquetWriter(tmp, index.schema) as writer:
             for part in _group_runs(index):
@@ -124,6 +139,30 @@ def rerender(
         new_card["checksums"] = {"index.parquet": checksum(tmp)}
     atomic_write(out / "dataset.json", (json.dumps(new_card, indent=2) + "\n").encode())
     return out / "index.parquet"
+
+
+def _with_mask_paths(index: Any) -> Any:
+    """The index with a mask path (``masks/<group>/<scene_id>.png``, as generate names them) where
+    a scene has none, and the mask columns typed to hold them."""
+    import pyarrow as pa
+
+    paths = [
+        m if m is not None else f"masks/{g}/{s}.png"
+        for m, g, s in zip(
+            index.column("mask").to_pylist(),
+            index.column("group").to_pylist(),
+            index.column("scene_id").to_pylist(),
+            strict=True,
+        )
+    ]
+    for name, kind, values in (
+        ("mask", pa.large_string(), paths),
+        ("mask_sha256", pa.large_string(), index.column("mask_sha256").to_pylist()),
+        ("mask_bytes", pa.int64(), index.column("mask_bytes").to_pylist()),
+    ):
+        k = index.schema.get_field_index(name)
+        index = index.set_column(k, pa.field(name, kind), pa.array(values, kind))
+    return index
 
 
 def _with_digests(index: Any, out: Path) -> Any:
