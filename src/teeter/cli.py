@@ -421,6 +421,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         pretrained=_pretrained_arg(args.pretrained),
         mirror=not args.no_mirror,
         **given(args, *_TRAIN_OPTIONS, "lr", "val_fraction", "threads", "loader_workers"),
+        **given(args, "target", "mask_weight"),
     )
     try:
         ev = train_and_evaluate(config, resume=args.resume, progress=not args.quiet, **given(args, "verify"))
@@ -443,7 +444,7 @@ def cmd_predict(args: argparse.Namespace) -> int:
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", SizeWarning)
-        rows = predict_images(args.model, args.images)
+        rows = predict_images(args.model, args.images, masks=args.masks)
     for w in caught:
         if issubclass(w.category, SizeWarning):
             sys.stderr.write(f"teeter predict: warning: {w.message}\n")
@@ -877,6 +878,18 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument(
         "--max-train-per-group", type=_positive("--max-train-per-group"), default=tc("max_train_per_group")
     )
+    t.add_argument(
+        "--target",
+        default=tc("target"),
+        help="label (falls or not), mask (which pixels fall; needs block masks) or both "
+        "(default %(default)s)",
+    )
+    t.add_argument(
+        "--mask-weight",
+        type=float,
+        default=tc("mask_weight"),
+        help="weight of the fall-mask loss beside the label's (default %(default)s)",
+    )
     t.add_argument("--no-mirror", action="store_true", help="no left-right mirror augmentation")
     t.add_argument("--seed", type=int, default=tc("seed"), help="default %(default)s")
     t.add_argument("--device", default=tc("device"), help="auto (cuda, mps, cpu), cpu, cuda, mps")
@@ -900,6 +913,12 @@ def build_parser() -> argparse.ArgumentParser:
         required=True,
         help="a shipped model's name (teeter models lists them, e.g. paper), a run folder (its best.pt) "
         "or a checkpoint .pt; pictures are resized to the model's size as training did",
+    )
+    q.add_argument(
+        "--masks",
+        default=None,
+        help="folder for <image stem>.fall.png: each pixel's fall probability as grey 0-255, the picture's "
+        "size (needs a model trained with --target mask or both)",
     )
     q.add_argument("images", nargs="+", help="PNG/JPEG pictures of towers")
     q.set_defaults(func=cmd_predict)

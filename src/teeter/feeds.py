@@ -164,27 +164,36 @@ def decode_image(path: str | Path, size: int | None) -> torch.Tensor:
     return read_picture(path, size)[0]
 
 
-def _cache_key(data: Path, rows: pd.DataFrame, size: int) -> str:
+def _cache_key(data: Path, rows: pd.DataFrame, size: int, kind: str = "image") -> str:
     """What a cached block was decoded from: the size, the scene ids and the SHA-256 of every
     picture as the index records it (``image_sha256``), so a replaced picture whose digest the
     index was given again is decoded again. An index without digests (teeter before checksums)
-    keys on each picture's path, size in bytes and modification time instead."""
-    h = hashlib.sha256(f"teeter-cache-2/{size}\n".encode())
+    keys on each picture's path, size in bytes and modification time instead. ``kind`` "fall"
+    keys fall masks on the block masks' digests and the ``moved`` lists instead."""
+    column = "image" if kind == "image" else "mask"
+    h = hashlib.sha256(
+        f"teeter-cache-2/{size}\n".encode() if kind == "image" else f"teeter-fall-1/{size}\n".encode()
+    )
     h.update("\n".join(rows["scene_id"]).encode())
-    if "image_sha256" in rows.columns and rows["image_sha256"].notna().all():
-        h.update("\n".join(rows["image_sha256"]).encode())
+    if kind == "fall":
+        h.update(repr([list(map(int, m)) for m in rows["moved"]]).encode())
+    if f"{column}_sha256" in rows.columns and rows[f"{column}_sha256"].notna().all():
+        h.update("\n".join(rows[f"{column}_sha256"]).encode())
     else:
-        for rel in rows["image"]:
+        for rel in rows[column]:
             st = (data / rel).stat()
             h.update(f"\n{rel} {st.st_size} {st.st_mtime_ns}".encode())
     return h.hexdigest()[:32]
 
 
-def _cached_block(data: Path, full: pd.DataFrame, path: Path, size: int, progress: bool) -> torch.Tensor:
-    """The decoded pictures of one (group, split) block, from its cache file or decoded and cached."""
+def _cached_block(
+    data: Path, full: pd.DataFrame, path: Path, size: int, progress: bool, kind: str = "image"
+) -> torch.Tensor:
+    """The decoded pictures (or, ``kind`` "fall", fall masks) of one (group, split) block, from its
+    cache file or decoded and cached."""
     from tqdm.auto import tqdm
 
-    key = _cache_key(data, full, size)
+    key = _cache_key(data, full, size, kind)
     if path.exists():
         try:
             saved = torch.load(path, weights_only=True)
@@ -193,15 +202,42 @@ def _cached_block(data: Path, full: pd.DataFrame, path: Path, size: int, progres
         except (RuntimeError, OSError, EOFError, KeyError):
             pass
     group, split = full["group"].iloc[0], full["split"].iloc[0]
-    paths = [data / p for p in full["image"]]
-    bar = tqdm(paths, desc=f"decode {group} {split}", unit="img", disable=not progress, leave=False)
-    tensor = torch.stack([decode_image(p, size) for p in bar])
+    if kind == "image":
+        paths = [data / p for p in full["image"]]
+        bar = tqdm(paths, desc=f"decode {group} {split}", unit="img", disable=not progress, leave=False)
+        tensor = torch.stack([decode_image(p, size) for p in bar])
+    else:
+        pairs = list(zip(full["mask"], full["moved"], strict=True))
+        bar = tqdm(pairs, desc=f"fall masks {group} {split}", unit="img", disable=not progress, leave=False)
+        tensor = torch.stack([torch.from_numpy(read_fall_mask(data / m, moved, size)) for m, moved in bar])
     try:
         with atomic_path(path) as tmp:
             torch.save({"key": key, "ids": list(full["scene_id"]), "images": tensor}, tmp)
     except OSError:
         pass
     return tensor
+
+
+def read_block_mask(path: str | Path, size: int | None = None) -> np.ndarray:
+    """A block-id mask picture (0 = no block, k + 1 = block k) as an int array, resized to
+    ``size`` square by nearest neighbour (so ids stay ids)."""
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(path) as im:
+            if size and im.size != (size, size):
+                im = im.resize((size, size), Image.NEAREST)
+            return np.asarray(im, dtype=np.int64)
+    except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as e:
+        raise TrainError(f"cannot read block mask {path}: not a readable PNG ({type(e).__name__})") from None
+
+
+def read_fall_mask(path: str | Path, moved: Any, size: int) -> np.ndarray:
+    """A scene's fall mask, uint8 size x size, 1 on the blocks that moved
+    (:func:`teeter.scoring.fall_mask`)."""
+    from .scoring import fall_mask
+
+    return fall_mask(read_block_mask(path, size), [int(k) for k in moved]).astype(np.uint8)
 
 
 def load_images(data: str | Path, rows: pd.DataFrame, size: int, progress: bool = False) -> torch.Tensor:
@@ -211,16 +247,43 @@ def load_images(data: str | Path, rows: pd.DataFrame, size: int, progress: bool 
     opens a test image. A dataset folder that cannot be written is decoded in memory each time.
     ``rows`` may be any selection of the index (``df[df.split == "test"]``): image i is row i.
     """
+    return _load_blocks(data, rows, size, progress, "image")
+
+
+def load_fall_masks(data: str | Path, rows: pd.DataFrame, size: int, progress: bool = False) -> torch.Tensor:
+    """N x size x size uint8 fall masks for ``rows`` (1 on the pixels of blocks that moved): each
+    scene's block-id mask (index column ``mask``) restricted to its ``moved`` blocks, resized by
+    nearest neighbour, cached beside the pictures (DATA/cache/<size>px/<group>-<split>.fall.pt).
+    TrainError when a scene has no block mask."""
+    return _load_blocks(data, rows, size, progress, "fall")
+
+
+def _require_block_masks(data: Path, rows: pd.DataFrame) -> None:
+    """TrainError unless every scene of ``rows`` has a block mask (the fall mask is drawn from it)."""
+    missing = int(rows["mask"].isna().sum()) if "mask" in rows.columns else len(rows)
+    if missing:
+        raise TrainError(
+            f"{missing} of {len(rows)} scenes of {rows['group'].iloc[0]} in {data} have no block mask, "
+            "and the fall mask is drawn from it; make the dataset with `teeter generate --mask`, or "
+            "re-render it with block masks"
+        )
+
+
+def _load_blocks(data: str | Path, rows: pd.DataFrame, size: int, progress: bool, kind: str) -> torch.Tensor:
     data = Path(data)
     rows = rows.reset_index(drop=True)
+    shape = (3, size, size) if kind == "image" else (size, size)
     if rows.empty:
-        return torch.zeros((0, 3, size, size), dtype=torch.uint8)
+        return torch.zeros((0, *shape), dtype=torch.uint8)
     index = load_index(data)
-    out = torch.empty((len(rows), 3, size, size), dtype=torch.uint8)
+    out = torch.empty((len(rows), *shape), dtype=torch.uint8)
+    suffix = "" if kind == "image" else f".{kind}"
     for (group, split), block in rows.groupby(["group", "split"], sort=False):
         full = index[(index["group"] == group) & (index["split"] == split)]
-        path = data / "cache" / f"{size}px" / f"{group}-{split}.pt"
-        tensor = _cached_block(data, full, path, size, progress)
+        if kind == "fall":
+            _require_block_masks(data, full)
+        path = data / "cache" / f"{size}px" / f"{group}-{split}{suffix}.pt"
+        tensor = _cached_block(data, full, path, size, progress, kind)
         pos = {sid: i for i, sid in enumerate(full["scene_id"])}
         where = [pos[s] for s in block["scene_id"]]
         out[torch.tensor(block.index.to_numpy())] = tensor[torch.tensor(where)]
@@ -470,8 +533,9 @@ def _stack(items: list[tuple[Any, ...]], size: int) -> tuple[torch.Tensor, torch
 class Feed:
     """What the loop needs from a data source: batches per epoch, and what is held in memory."""
 
-    batches: Callable[[int], Iterator[tuple[torch.Tensor, torch.Tensor]]]
-    """epoch -> iterator of (uint8 images, fall labels) on the device."""
+    batches: Callable[[int], Iterator[tuple[torch.Tensor, ...]]]
+    """epoch -> iterator of (uint8 images, fall labels) on the device, and, when the run's
+    ``target`` is ``mask`` or ``both``, the fall masks (uint8 N x size x size) as a third."""
     steps: int
     calibration: torch.Tensor
     x_val: torch.Tensor
@@ -524,18 +588,21 @@ class FolderSource:
         fit_rows, val_rows = carve_validation(train_rows, cfg.val_fraction, cfg.seed)
         x_fit = load_images(self.data, fit_rows, cfg.size, progress=progress and dist.main).to(device)
         y_fit = labels_fall(fit_rows).to(device)
+        m_fit = None
+        if cfg.target != "label":
+            m_fit = load_fall_masks(self.data, fit_rows, cfg.size, progress=progress and dist.main).to(device)
         sampler = DistributedSampler(
             range(len(fit_rows)), num_replicas=dist.world, rank=dist.rank, seed=cfg.seed
         )
         steps = max(1, math.ceil(len(sampler) / cfg.batch_size))
 
-        def batches(epoch: int) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
+        def batches(epoch: int) -> Iterator[tuple[torch.Tensor, ...]]:
             sampler.set_epoch(epoch)
             order = torch.as_tensor(list(iter(sampler)))
             for s in range(steps):
                 idx = order[s * cfg.batch_size : (s + 1) * cfg.batch_size].to(device)
                 if len(idx):
-                    yield x_fit[idx], y_fit[idx]
+                    yield (x_fit[idx], y_fit[idx]) if m_fit is None else (x_fit[idx], y_fit[idx], m_fit[idx])
 
         return Feed(
             batches,
@@ -573,6 +640,8 @@ class ShardSource:
         and a calibration sample held in memory, the fit scenes streamed in ``steps`` batches."""
         if cfg.max_train_per_group:
             raise TrainError("`max_train_per_group` needs a dataset folder; shards are used whole")
+        if cfg.target != "label":
+            raise TrainError(f"`target` {cfg.target} needs a dataset folder; shards train on the label only")
         _check_fraction(cfg.val_fraction)
         paths = shard_paths(self.data)
         if len(paths) < dist.world:

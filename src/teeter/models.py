@@ -68,24 +68,57 @@ def _check_name(name: str) -> ModelSpec:
     return SPECS[name]
 
 
+TARGETS = ("label", "mask", "both")
+"""What a model is trained to answer: the fall label, the fall mask, or both (docs/learning.md)."""
+
+
+def _conv_block(cin: int, cout: int, stride: int = 1) -> list[nn.Module]:
+    return [
+        nn.Conv2d(cin, cout, 3, stride=stride, padding=1, bias=False),
+        nn.BatchNorm2d(cout),
+        nn.ReLU(True),
+    ]
+
+
+class FallDecoder(nn.Module):
+    """A small U-Net-style decoder over towernet's features: the 1/8-size map, reduced and
+    upsampled, meets the 1/4- and 1/2-size maps (skip connections) and ends in one fall logit per
+    pixel at half the input size. About 18 k parameters and 7 M multiply-adds at 64 px."""
+
+    def __init__(self, width: int) -> None:
+        super().__init__()
+        w = width
+        self.reduce = nn.Conv2d(4 * w, 2 * w, 1)
+        self.skip = nn.Conv2d(4 * w, 2 * w, 1)
+        self.up_quarter = nn.Sequential(*_conv_block(2 * w, 2 * w))
+        self.up_half = nn.Sequential(*_conv_block(2 * w, w))
+        self.out = nn.Conv2d(w, 1, 1)
+
+    def forward(self, half: torch.Tensor, quarter: torch.Tensor, eighth: torch.Tensor) -> torch.Tensor:
+        up = nn.functional.interpolate
+        d = up(self.reduce(eighth), size=quarter.shape[-2:], mode="bilinear", align_corners=False)
+        d = self.up_quarter(d + self.skip(quarter))
+        d = up(d, size=half.shape[-2:], mode="bilinear", align_corners=False)
+        return self.out(self.up_half(d + half))
+
+
 class TowerNet(nn.Module):
     """A compact CNN: a stride-2 stem, three conv stages, then average and max pooling.
 
     About 12 MFLOPs per 64 px image at width 16, so an epoch over 8000 pictures takes tens of CPU
     seconds. Max pooling keeps the strongest local evidence of an overhang wherever it is in the
     tower; average pooling keeps the overall shape. Works at any input size from 32 px up.
+    With ``decoder`` it also has a :class:`FallDecoder` and ``forward(x, masks=True)`` returns
+    (logit, fall logits per pixel at half size).
     """
 
-    def __init__(self, width: int = 16, dropout: float = 0.1) -> None:
+    HALF, QUARTER = 5, 9
+    """Where in ``features`` the 1/2- and 1/4-size maps come out (after their ReLUs)."""
+
+    def __init__(self, width: int = 16, dropout: float = 0.1, decoder: bool = False) -> None:
         super().__init__()
         w = width
-
-        def block(cin: int, cout: int, stride: int = 1) -> list[nn.Module]:
-            return [
-                nn.Conv2d(cin, cout, 3, stride=stride, padding=1, bias=False),
-                nn.BatchNorm2d(cout),
-                nn.ReLU(True),
-            ]
+        block = _conv_block
 
         self.features = nn.Sequential(
             *block(3, w, stride=2),
@@ -97,11 +130,23 @@ class TowerNet(nn.Module):
             *block(4 * w, 4 * w),
         )
         self.head = nn.Sequential(nn.Dropout(dropout), nn.Linear(8 * w, 1))
+        self.decoder = FallDecoder(w) if decoder else None
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        f = self.features(x)
+    def forward(self, x: torch.Tensor, masks: bool = False) -> Any:
+        if not masks or self.decoder is None:
+            f = self.features(x)
+        else:
+            taps = []
+            f = x
+            for k, layer in enumerate(self.features):
+                f = layer(f)
+                if k in (self.HALF, self.QUARTER):
+                    taps.append(f)
         pooled = torch.cat([f.mean(dim=(2, 3)), f.amax(dim=(2, 3))], dim=1)
-        return self.head(pooled)
+        logit = self.head(pooled)
+        if not masks or self.decoder is None:
+            return logit
+        return logit, self.decoder(*taps, f)
 
 
 class LeNet(nn.Module):
@@ -132,23 +177,51 @@ class LeNet(nn.Module):
 
 
 class StabilityNet(nn.Module):
-    """A body network plus its input normalisation: uint8 or [0, 1] images in, logit of falling out."""
+    """A body network plus its input normalisation: uint8 or [0, 1] images in, logit of falling out.
 
-    def __init__(self, body: nn.Module, mean: tuple[float, ...], std: tuple[float, ...]) -> None:
+    ``target`` says what it was trained to answer (:data:`TARGETS`). A model with a fall mask
+    (``mask`` or ``both``) gives, from ``forward(x, masks=True)``, (logit, fall logits per pixel at
+    the input's size); a ``mask``-only model's logit is the largest of its pixel logits (a tower
+    falls when any of it is seen to fall), since its label head is never trained.
+    """
+
+    def __init__(
+        self, body: nn.Module, mean: tuple[float, ...], std: tuple[float, ...], target: str = "label"
+    ) -> None:
         super().__init__()
         self.body = body
+        self.target = target
         self.register_buffer("mean", torch.tensor(mean).view(1, 3, 1, 1))
         self.register_buffer("std", torch.tensor(std).view(1, 3, 1, 1))
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    @property
+    def has_masks(self) -> bool:
+        return self.target != "label"
+
+    def forward(self, x: torch.Tensor, masks: bool = False) -> Any:
         if x.dtype == torch.uint8:
             x = x.float() / 255.0
-        return self.body((x - self.mean) / self.std).squeeze(1)
+        x = (x - self.mean) / self.std
+        if not self.has_masks:
+            if masks:
+                raise ModelError("this model was trained on the fall label only; it gives no fall masks")
+            return self.body(x).squeeze(1)
+        logit, pixels = self.body(x, masks=True)
+        pixels = nn.functional.interpolate(pixels, size=x.shape[-2:], mode="bilinear", align_corners=False)
+        pixels = pixels.squeeze(1)
+        if self.target == "mask":
+            logit = pixels.flatten(1).amax(dim=1, keepdim=True)
+        return (logit.squeeze(1), pixels) if masks else logit.squeeze(1)
 
     @torch.no_grad()
     def p_fall(self, x: torch.Tensor) -> torch.Tensor:
         """Probability that each tower falls."""
         return torch.sigmoid(self.forward(x).float())
+
+    @torch.no_grad()
+    def fall_map(self, x: torch.Tensor) -> torch.Tensor:
+        """Probability that each pixel belongs to a block that falls (N x H x W, the input's size)."""
+        return torch.sigmoid(self.forward(x, masks=True)[1].float())
 
 
 def weights_file(name: str) -> Path:
@@ -206,22 +279,28 @@ def _replace_head(name: str, model: nn.Module) -> None:
 
 
 def build_model(
-    name: str = DEFAULT_MODEL, pretrained: bool | str = False
+    name: str = DEFAULT_MODEL, pretrained: bool | str = False, target: str = "label"
 ) -> tuple[StabilityNet, dict[str, Any]]:
-    """A fresh model and a record of how it was made (name, pretrained or not, weights source).
+    """A fresh model and a record of how it was made (name, pretrained or not, weights source,
+    and, for a model with a fall mask, its ``target``).
 
     ``pretrained`` is False (train from scratch, the default), True (ImageNet weights from the torch
-    cache) or a path to a torchvision state_dict file.
+    cache) or a path to a torchvision state_dict file. ``target`` is one of :data:`TARGETS`; a fall
+    mask needs a towernet (the decoder reads its feature maps).
     """
     spec = _check_name(name)
+    check_target(name, target)
     info: dict[str, Any] = {"model": name, "pretrained": bool(pretrained), "weights": None}
+    if target != "label":
+        info["target"] = target
     if spec.family != "torchvision":
         if pretrained:
             raise ModelError(
                 f"{name} has no ImageNet weights; `pretrained` works with alexnet, vgg16, resnet18"
             )
         width = {"towernet": 16, "towernet-s": 8, "towernet-l": 32}.get(name)
-        body: nn.Module = LeNet() if name == "lenet" else TowerNet(width=width or 16)
+        decoder = target != "label"
+        body: nn.Module = LeNet() if name == "lenet" else TowerNet(width=width or 16, decoder=decoder)
         mean, std = PLAIN_MEAN, PLAIN_STD
     else:
         import torchvision
@@ -232,7 +311,18 @@ def build_model(
         _replace_head(name, body)
         mean, std = IMAGENET_MEAN, IMAGENET_STD
     info["parameters"] = sum(p.numel() for p in body.parameters())
-    return StabilityNet(body, mean, std), info
+    return StabilityNet(body, mean, std, target), info
+
+
+def check_target(name: str, target: str) -> None:
+    """ModelError unless ``target`` is one of :data:`TARGETS` that model ``name`` can answer."""
+    if target not in TARGETS:
+        raise ModelError(f"unknown `target` {target!r}; choose one of: {', '.join(TARGETS)}")
+    if target != "label" and not name.startswith("towernet"):
+        raise ModelError(
+            f"`target` {target} needs a fall-mask decoder, which only towernet, towernet-s and "
+            f"towernet-l have (got `model` {name})"
+        )
 
 
 def count_parameters(model: nn.Module) -> int:

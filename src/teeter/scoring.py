@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -195,3 +196,140 @@ def _has_columns(p: Path) -> bool:
     except Exception:  # noqa: BLE001
         return False
     return "scene_id" in cols and bool({"p_fall", "falls"} & set(cols))
+
+
+# --- fall masks: which pixels and which blocks fall ----------------------------------------
+
+TOP_TOLERANCE = 1e-3
+"""Blocks whose centres lie within this many metres of the highest centre count as "the top block"."""
+
+
+def fall_mask(block_mask: Any, moved: Sequence[int]) -> np.ndarray:
+    """The fall mask of a scene: its block-id mask (0 = no block, k + 1 = block k, as
+    ``teeter generate --mask`` writes it) restricted to the blocks in ``moved``; bool, same shape."""
+    ids = np.asarray(list(moved), dtype=np.int64) + 1
+    return np.isin(np.asarray(block_mask), ids)
+
+
+def top_blocks(heights: Sequence[float], tolerance: float = TOP_TOLERANCE) -> list[int]:
+    """The highest block(s) by centre height: the "top block falls" baseline's answer."""
+    z = np.asarray(heights, dtype=float)
+    return [int(k) for k in np.flatnonzero(z >= z.max() - tolerance)] if len(z) else []
+
+
+def block_means(prob: Any, block_mask: Any, n_blocks: int) -> np.ndarray:
+    """Mean predicted fall probability over each block's pixels (NaN for a block not seen)."""
+    ids = np.asarray(block_mask, dtype=np.int64).ravel()
+    p = np.asarray(prob, dtype=float).ravel()
+    counts = np.bincount(ids, minlength=n_blocks + 1)[1 : n_blocks + 1]
+    sums = np.bincount(ids, weights=p, minlength=n_blocks + 1)[1 : n_blocks + 1]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(counts > 0, sums / np.maximum(counts, 1), np.nan)
+
+
+def iou(pred: Any, true: Any) -> float:
+    """Intersection over union of two bool masks; 1.0 when both are empty."""
+    a, b = np.asarray(pred, dtype=bool), np.asarray(true, dtype=bool)
+    union = int((a | b).sum())
+    return float((a & b).sum() / union) if union else 1.0
+
+
+def first_to_fall(first_exceeded: Sequence[float | None]) -> set[int]:
+    """The block(s) whose displacement first exceeded tau (the earliest time; ties all count)."""
+    t = np.array([np.nan if v is None else v for v in first_exceeded], dtype=float)
+    if not np.isfinite(t).any():
+        return set()
+    return {int(k) for k in np.flatnonzero(t == np.nanmin(t))}
+
+
+@dataclass(frozen=True)
+class MaskScene:
+    """One test scene as the mask metrics see it: the predicted fall probability per pixel, the
+    block-id mask (same size), which blocks moved, when each first moved, each block's centre
+    height, and a baseline's answer (``critical``: the analytic judge's critical sub-stack, None
+    where it has none)."""
+
+    prob: np.ndarray
+    block_mask: np.ndarray
+    moved: tuple[int, ...]
+    first_exceeded: tuple[float, ...]
+    heights: tuple[float, ...]
+    critical: tuple[int, ...] | None = None
+
+
+def _mean_ci(values: Sequence[float]) -> dict[str, Any]:
+    v = np.asarray(values, dtype=float)
+    n = len(v)
+    if n == 0:
+        return {"n": 0, "mean": None, "ci95": [None, None]}
+    half = Z95 * float(v.std(ddof=1)) / math.sqrt(n) if n > 1 else 0.0
+    m = float(v.mean())
+    return {"n": n, "mean": m, "ci95": [max(0.0, m - half), min(1.0, m + half)]}
+
+
+def _proportion(k: int, n: int) -> dict[str, Any]:
+    return {"n": n, "accuracy": k / n if n else None, "ci95": list(wilson(k, n))}
+
+
+def _judge_scores(
+    scenes: Sequence[MaskScene], answer: Callable[[MaskScene], tuple[np.ndarray, set[int], int | None]]
+) -> dict[str, Any]:
+    """Mask IoU, per-block and first-block accuracy of one judge; ``answer(scene)`` gives its
+    fall mask, the blocks it says fall, and the block it says falls first."""
+    ious, block_right, block_n, first_right, first_n = [], 0, 0, 0, 0
+    for s in scenes:
+        pred_mask, falls, first = answer(s)
+        ious.append(iou(pred_mask, fall_mask(s.block_mask, s.moved)))
+        seen = np.flatnonzero(np.bincount(s.block_mask.ravel(), minlength=len(s.heights) + 1)[1:] > 0)
+        moved = set(s.moved)
+        block_right += sum((int(k) in falls) == (int(k) in moved) for k in seen)
+        block_n += len(seen)
+        truth = first_to_fall(s.first_exceeded)
+        if truth:
+            first_n += 1
+            first_right += int(first in truth)
+    return {
+        "mask_iou": _mean_ci(ious),
+        "block_accuracy": _proportion(block_right, block_n),
+        "first_block_accuracy": _proportion(first_right, first_n),
+    }
+
+
+def _model_answer(s: MaskScene, threshold: float) -> tuple[np.ndarray, set[int], int | None]:
+    means = block_means(s.prob, s.block_mask, len(s.heights))
+    falls = {int(k) for k in np.flatnonzero(np.nan_to_num(means, nan=-1.0) > threshold)}
+    first = int(np.nanargmax(means)) if np.isfinite(means).any() else None
+    return np.asarray(s.prob) >= threshold, falls, first
+
+
+def _blocks_answer(s: MaskScene, blocks: Sequence[int]) -> tuple[np.ndarray, set[int], int | None]:
+    """A judge that says ``blocks`` fall, the highest of them first."""
+    first = max(blocks, key=lambda k: (s.heights[k], -k)) if blocks else None
+    return fall_mask(s.block_mask, blocks), set(blocks), first
+
+
+def mask_scores(scenes: Sequence[MaskScene], threshold: float = THRESHOLD) -> dict[str, Any]:
+    """The fall-mask metrics of a model on unstable test scenes, beside baselines.
+
+    ``mask_iou``: mean over scenes of the IoU of the predicted mask (p >= ``threshold``) with
+    the true fall mask (:func:`fall_mask`), with a normal 95% CI. ``block_accuracy``: over every
+    block seen in a scene's block mask, a block judged to fall when the mean probability over its
+    pixels is above ``threshold``, scored against ``moved`` (Wilson CI). ``first_block_accuracy``:
+    the block with the highest mean probability against the block(s) that first moved. Baselines:
+    ``top_block`` (the highest block(s) fall, the highest first) and, on the scenes where the
+    analytic judge names one, ``critical_substack`` (its critical block and everything resting on
+    it fall, the highest of them first), with the model scored on those same scenes beside it.
+    """
+    out: dict[str, Any] = {
+        "scenes": len(scenes),
+        "threshold": threshold,
+        "model": _judge_scores(scenes, lambda s: _model_answer(s, threshold)),
+        "top_block": _judge_scores(scenes, lambda s: _blocks_answer(s, top_blocks(s.heights))),
+    }
+    judged = [s for s in scenes if s.critical is not None]
+    out["critical_substack"] = {
+        "scenes": len(judged),
+        "baseline": _judge_scores(judged, lambda s: _blocks_answer(s, list(s.critical or ()))),
+        "model": _judge_scores(judged, lambda s: _model_answer(s, threshold)),
+    }
+    return out

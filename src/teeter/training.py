@@ -52,7 +52,15 @@ from .feeds import (
     select_rows,
 )
 from .files import atomic_path, atomic_write
-from .models import DEFAULT_MODEL, SPECS, ModelError, StabilityNet, build_model, default_size
+from .models import (
+    DEFAULT_MODEL,
+    SPECS,
+    ModelError,
+    StabilityNet,
+    build_model,
+    check_target,
+    default_size,
+)
 from .scoring import metrics, roc_auc, score_predictions, wilson
 
 NOT_IDENTITY = ("out", "device", "threads", "test_groups", "epochs")
@@ -99,11 +107,19 @@ class TrainConfig:
     """DataLoader worker processes that decode shard images (shards only; 0: in the training process)."""
     shuffle_buffer: int = 2000
     """Scenes held to shuffle a shard stream (shards only)."""
+    target: str = "label"
+    """What the model learns to answer: ``label`` (falls or not), ``mask`` (which pixels fall) or
+    ``both`` (docs/learning.md#fall-masks)."""
+    mask_weight: float = 1.0
+    """Weight of the fall-mask loss (pixel BCE + soft Dice) beside the label's BCE (``both``)."""
 
     def resolved(self) -> TrainConfig:
         """The config with every default filled in (what is recorded)."""
         if self.model not in SPECS:
             raise ModelError(f"unknown model {self.model!r}; choose one of: {', '.join(SPECS)}")
+        check_target(self.model, self.target)
+        if not (math.isfinite(self.mask_weight) and self.mask_weight > 0):
+            raise TrainError(f"`mask_weight` must be a positive number, got {self.mask_weight}")
         return replace(
             self,
             size=self.size or default_size(self.model),
@@ -242,7 +258,8 @@ def load_model(path: str | Path, device: str | torch.device = "cpu") -> tuple[St
         raise TrainError(f"no checkpoint at {p}; give a run folder made by 'teeter train' or a .pt file")
     try:
         ckpt = torch.load(p, map_location="cpu", weights_only=True)
-        model, _ = build_model(ckpt["model_info"]["model"], pretrained=False)
+        info = ckpt["model_info"]
+        model, _ = build_model(info["model"], pretrained=False, target=info.get("target", "label"))
         model.load_state_dict(ckpt["model_state"])
     except (
         RuntimeError,
@@ -402,7 +419,7 @@ class _Learner:
 
 def _learner(cfg: TrainConfig, device: torch.device, use_amp: bool) -> _Learner:
     torch.manual_seed(cfg.seed)
-    model, info = build_model(cfg.model, cfg.pretrained)
+    model, info = build_model(cfg.model, cfg.pretrained, cfg.target)
     model.to(device)
     if device.type == "cuda":
         torch.backends.cudnn.benchmark = True
@@ -527,14 +544,22 @@ def _train_epoch(
     gen = torch.Generator().manual_seed(cfg.seed * 1000 + epoch)
     net.train()
     sum_loss = sum_correct = seen = 0.0
-    for s, (x, y) in enumerate(feed.batches(epoch)):
+    for s, (x, y, *fall) in enumerate(feed.batches(epoch)):
         if cfg.mirror:
-            x = mirror(x, (torch.rand(len(x), generator=gen) < 0.5).to(device))
+            flip = (torch.rand(len(x), generator=gen) < 0.5).to(device)
+            x = mirror(x, flip)
+            fall = [mirror(m.unsqueeze(1), flip).squeeze(1) for m in fall]
         for g in learner.opt.param_groups:
             g["lr"] = _lr_at(epoch * feed.steps + s, total, cfg.lr)
         with _autocast(device):
-            logits = net(x)
-            loss = loss_fn(logits.float(), y)
+            if cfg.target == "label":
+                logits = net(x)
+                loss = loss_fn(logits.float(), y)
+            else:
+                logits, pixels = net(x, masks=True)
+                loss = cfg.mask_weight * mask_loss(pixels.float(), fall[0])
+                if cfg.target == "both":
+                    loss = loss + loss_fn(logits.float(), y)
         learner.opt.zero_grad(set_to_none=True)
         learner.scaler.scale(loss).backward()
         learner.scaler.step(learner.opt)
@@ -553,6 +578,20 @@ def _train_epoch(
         "train_loss": sum_loss / max(seen, 1),
         "train_accuracy": sum_correct / max(seen, 1),
     }
+
+
+def mask_loss(pixels: torch.Tensor, fall: torch.Tensor) -> torch.Tensor:
+    """The fall-mask loss: mean per-pixel BCE plus the soft Dice loss over the whole batch.
+
+    Falling pixels are a few percent of a picture, so BCE alone learns to say "nothing falls";
+    Dice over the batch (not per picture, so standing towers with empty masks need no special
+    case) weighs the falling pixels as a set, whatever their number.
+    """
+    t = fall.float()
+    bce = nn.functional.binary_cross_entropy_with_logits(pixels, t)
+    p = torch.sigmoid(pixels)
+    dice = 1 - (2 * (p * t).sum() + 1) / (p.sum() + t.sum() + 1)
+    return bce + dice
 
 
 def _validate(model: StabilityNet, feed: Feed, dist: Dist, device: torch.device, row: dict[str, Any]) -> None:
@@ -656,7 +695,9 @@ def train(
         from torch.nn.parallel import DistributedDataParallel
 
         net = DistributedDataParallel(
-            learner.model, device_ids=[device.index] if device.type == "cuda" else None
+            learner.model,
+            device_ids=[device.index] if device.type == "cuda" else None,
+            find_unused_parameters=cfg.target == "mask",  # its label head is never used
         )
     bar = tqdm(
         total=cfg.epochs * feed.steps,
@@ -772,15 +813,22 @@ class SizeWarning(UserWarning):
     another size looks different to the model (thinner edges, other shading), so p_fall shifts."""
 
 
-def predict_images(model: str | Path, images: list[str], device: str = "cpu") -> list[dict[str, Any]]:
+def predict_images(
+    model: str | Path, images: list[str], device: str = "cpu", masks: str | Path | None = None
+) -> list[dict[str, Any]]:
     """p_fall for picture files, after checking every one can be read (so nothing is half-printed).
 
     ``model`` is a run folder, a .pt file or a shipped name. Each picture is resized to the model's
     size exactly as the training pictures were (:func:`teeter.feeds.decode_image`); a
-    :class:`SizeWarning` names those that were not already that size.
+    :class:`SizeWarning` names those that were not already that size. With ``masks`` (a folder),
+    a model trained with a fall mask (``target`` mask or both) also writes
+    ``masks/<image stem>.fall.png``: the fall probability of each pixel as grey 0-255, resized
+    bilinearly to the picture's own size; each row then names its ``mask``.
     """
     set_cpu_threads(None)
     net, meta = load_model(model, device)
+    if masks is not None:
+        _check_masks_out(net, model, images, masks)
     size = meta["size"]
     read = [read_picture(p, size) for p in images]
     other = [(path, own) for path, (_, own) in zip(images, read, strict=True) if own != (size, size)]
@@ -795,10 +843,65 @@ def predict_images(model: str | Path, images: list[str], device: str = "cpu") ->
         )
     tensors = [x for x, _ in read]
     p = predict_tensor(net, torch.stack(tensors), torch.device(device)) if tensors else np.zeros(0)
-    return [
+    rows = [
         {"image": str(path), "p_fall": round(float(q), 6), "falls": bool(q >= 0.5)}
         for path, q in zip(images, p, strict=True)
     ]
+    if masks is not None:
+        maps = predict_masks(net, torch.stack(tensors), torch.device(device))
+        for row, path, (_, own), prob in zip(rows, images, read, maps, strict=True):
+            row["mask"] = str(write_fall_png(prob, own, Path(masks) / f"{Path(path).stem}.fall.png"))
+    return rows
+
+
+def _check_masks_out(net: StabilityNet, model: str | Path, images: list[str], masks: str | Path) -> None:
+    """TrainError, before anything is read or written, unless ``net`` gives fall masks, ``masks``
+    is a folder that can be written, and no two pictures would write the same mask file."""
+    from .files import writable_folder
+
+    if not net.has_masks:
+        raise TrainError(
+            f"{model} was trained on the fall label only and gives no fall masks; `masks` needs a run "
+            "trained with teeter train --target both (or mask)"
+        )
+    writable_folder(masks, "masks")
+    stems: dict[str, str] = {}
+    for path in images:
+        stem = Path(path).stem
+        if stem in stems:
+            raise TrainError(
+                f"{stems[stem]} and {path} would both write {stem}.fall.png in {masks}; give pictures "
+                "distinct names"
+            )
+        stems[stem] = path
+
+
+@torch.no_grad()
+def predict_masks(
+    model: StabilityNet, images: torch.Tensor, device: torch.device, batch: int = 256
+) -> np.ndarray:
+    """Per-pixel fall probabilities (N x size x size float32) for a uint8 image tensor, in batches."""
+    model.eval()
+    out = []
+    for i in range(0, len(images), batch):
+        with _autocast(device):
+            out.append(model.fall_map(images[i : i + batch].to(device)).float().cpu())
+    return torch.cat(out).numpy() if out else np.zeros((0, 0, 0), dtype=np.float32)
+
+
+def write_fall_png(prob: np.ndarray, own: tuple[int, int], path: Path) -> Path:
+    """A probability map as a greyscale PNG (0-255) of ``own`` (width, height), written atomically."""
+    import io
+
+    from PIL import Image
+
+    grey = Image.fromarray(np.round(np.clip(prob, 0, 1) * 255).astype(np.uint8))
+    if grey.size != own:
+        grey = grey.resize(own, Image.BILINEAR)
+    buf = io.BytesIO()
+    grey.save(buf, format="PNG")
+    atomic_write(path, buf.getvalue())
+    return path
 
 
 __all__ = [
