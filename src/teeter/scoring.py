@@ -296,10 +296,21 @@ def _judge_scores(
 
 
 def _model_answer(s: MaskScene, threshold: float) -> tuple[np.ndarray, set[int], int | None]:
+    """The model's fall mask, the blocks whose mean probability is above ``threshold``, and as
+    the first to fall the one of those seen highest in the picture (else its most probable block)."""
     means = block_means(s.prob, s.block_mask, len(s.heights))
     falls = {int(k) for k in np.flatnonzero(np.nan_to_num(means, nan=-1.0) > threshold)}
-    first = int(np.nanargmax(means)) if np.isfinite(means).any() else None
+    if falls:
+        first: int | None = min(falls, key=lambda k: (picture_row(s.block_mask, k), k))
+    else:
+        first = int(np.nanargmax(means)) if np.isfinite(means).any() else None
     return np.asarray(s.prob) >= threshold, falls, first
+
+
+def picture_row(block_mask: Any, block: int) -> float:
+    """The mean row (0 = top of the picture) of a block's pixels; inf for a block not seen."""
+    rows = np.nonzero(np.asarray(block_mask) == block + 1)[0]
+    return float(rows.mean()) if len(rows) else math.inf
 
 
 def _blocks_answer(s: MaskScene, blocks: Sequence[int]) -> tuple[np.ndarray, set[int], int | None]:
@@ -315,7 +326,8 @@ def mask_scores(scenes: Sequence[MaskScene], threshold: float = THRESHOLD) -> di
     the true fall mask (:func:`fall_mask`), with a normal 95% CI. ``block_accuracy``: over every
     block seen in a scene's block mask, a block judged to fall when the mean probability over its
     pixels is above ``threshold``, scored against ``moved`` (Wilson CI). ``first_block_accuracy``:
-    the block with the highest mean probability against the block(s) that first moved. Baselines:
+    of the blocks judged to fall, the one seen highest in the picture (none judged to fall: the
+    block with the highest mean probability), against the block(s) that first moved. Baselines:
     ``top_block`` (the highest block(s) fall, the highest first) and, on the scenes where the
     analytic judge names one, ``critical_substack`` (its critical block and everything resting on
     it fall, the highest of them first), with the model scored on those same scenes beside it.

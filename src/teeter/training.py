@@ -36,7 +36,7 @@ from torch import nn
 
 from . import versions
 from .checkpoints import resolve_model
-from .dataset import DatasetError
+from .dataset import DatasetError, load_index
 from .feeds import (
     Dist,
     Feed,
@@ -777,11 +777,80 @@ def evaluate(
         "split": split,
         **score_predictions(preds),
     }
+    if model.has_masks:
+        out["target"] = model.target
+        out["masks"] = evaluate_masks(model, data, groups, split, meta["size"], dev, run if write else None)
     if write:
         with atomic_path(run / "predictions.csv") as tmp:
             preds.to_csv(tmp, index=False, float_format="%.6f")
         atomic_write(run / "eval.json", (json.dumps(out, indent=2) + "\n").encode())
     return out
+
+
+GALLERY = 8
+"""Unstable test scenes shown in a run's fall-mask gallery (evenly spread over the test half)."""
+
+
+def evaluate_masks(
+    model: StabilityNet,
+    data: str | Path,
+    groups: tuple[str, ...] | None,
+    split: str,
+    size: int,
+    device: torch.device,
+    run: Path | None = None,
+) -> dict[str, Any]:
+    """Fall-mask metrics (:func:`teeter.scoring.mask_scores`) of a model with a fall mask on the
+    unstable scenes of one split of a dataset folder with block masks; with ``run``, also
+    RUN/fall-masks.png (the gallery) and RUN/report.md and report.html (the metrics beside the
+    baselines, and the gallery). A dataset without block masks (or tar shards) gets a note instead."""
+    from .baselines import BaselineError, analytic_judge, critical_substack
+    from .feeds import read_block_mask
+    from .results import mask_blocks, plot_fall_masks
+    from .scenes import scene_from_dict
+    from .scoring import MaskScene, fall_mask, mask_scores
+
+    if open_source(data).kind != "folder":
+        return {"note": "tar shards carry no per-block record; score fall masks on a dataset folder"}
+    rows = select_rows(load_index(data), groups, split)
+    rows = rows[~rows["stable"].astype(bool)].reset_index(drop=True)
+    if "mask" not in rows.columns or rows["mask"].isna().any():
+        return {"note": f"{data} has no block masks; re-render it with block masks to score fall masks"}
+    images = load_images(data, rows, size)
+    probs = predict_masks(model, images, device)
+    scenes = []
+    for row, prob in zip(rows.itertuples(index=False), probs, strict=True):
+        scene = scene_from_dict(json.loads(row.scene), check=False)
+        try:
+            critical: tuple[int, ...] | None = tuple(critical_substack(analytic_judge(scene)))
+        except BaselineError:
+            critical = None
+        scenes.append(
+            MaskScene(
+                prob=prob,
+                block_mask=read_block_mask(Path(data) / row.mask, size),
+                moved=tuple(int(k) for k in row.moved),
+                first_exceeded=tuple(float(t) for t in row.first_exceeded),
+                heights=tuple(float(b.position[2]) for b in scene.blocks),
+                critical=critical,
+            )
+        )
+    scores = mask_scores(scenes)
+    if run is not None and scenes:
+        shown = sorted({round(k * (len(scenes) - 1) / max(1, GALLERY - 1)) for k in range(GALLERY)})
+        figure = plot_fall_masks(
+            [images[k].permute(1, 2, 0).numpy() for k in shown],
+            [fall_mask(scenes[k].block_mask, scenes[k].moved) for k in shown],
+            [scenes[k].prob for k in shown],
+            [f"{rows['scene_id'][k]}" for k in shown],
+            run / "fall-masks.png",
+        )
+        from . import report
+
+        title = f"Fall masks of {run.name}"
+        blocks = [report.Heading(title), *mask_blocks(scores, figure, run)]
+        report.write(blocks, run / "report.md", run / "report.html", title=title)
+    return scores
 
 
 def train_and_evaluate(
