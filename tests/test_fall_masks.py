@@ -17,7 +17,6 @@ from teeter.scoring import (
     MaskScene,
     block_means,
     fall_mask,
-    first_to_fall,
     iou,
     mask_scores,
     top_blocks,
@@ -147,7 +146,7 @@ def test_trained_run_records_its_masks(both_run: tuple[Path, dict]) -> None:
     masks = json.loads((run / "eval.json").read_text())["masks"]
     unstable = int((~pd.read_csv(run / "predictions.csv")["stable"]).sum())
     assert masks["scenes"] == unstable > 0
-    for judge in (masks["model"], masks["top_block"], masks["critical_substack"]["baseline"]):
+    for judge in (masks["model"], masks["top_block"], masks["critical_stack"]["baseline"]):
         assert 0 <= judge["mask_iou"]["mean"] <= 1 and judge["mask_iou"]["n"] == unstable
         assert judge["block_accuracy"]["n"] > unstable  # several blocks per scene
     figure = Image.open(run / "fall-masks.png")
@@ -216,8 +215,6 @@ def test_iou_and_block_means_by_hand() -> None:
     means = block_means(prob, ids, 3)
     assert means[:2] == pytest.approx([0.3, 0.7]) and np.isnan(means[2])
     assert top_blocks([0.1, 0.5, 0.5005, 0.3]) == [1, 2]
-    assert first_to_fall([None, 0.2, 0.1, 0.1]) == {2, 3}
-    assert first_to_fall([float("nan")] * 2) == set()
 
 
 def _scene() -> MaskScene:
@@ -241,7 +238,7 @@ def test_mask_scores_by_hand() -> None:
     assert top["mask_iou"]["mean"] == pytest.approx(0.5)
     assert top["block_accuracy"]["accuracy"] == pytest.approx(2 / 3)
     assert top["first_block_accuracy"]["accuracy"] == 1.0
-    crit = s["critical_substack"]
+    crit = s["critical_stack"]
     assert crit["scenes"] == 1 and crit["baseline"]["mask_iou"]["mean"] == 1.0
     assert crit["baseline"]["block_accuracy"]["accuracy"] == 1.0
 
@@ -253,5 +250,5 @@ def test_mask_scores_first_block_and_missing_baseline() -> None:
     s = mask_scores([late])
     assert s["model"]["first_block_accuracy"]["accuracy"] == 0.0
     assert s["top_block"]["first_block_accuracy"]["accuracy"] == 0.0
-    assert s["critical_substack"]["scenes"] == 0
-    assert s["critical_substack"]["baseline"]["mask_iou"]["mean"] is None
+    assert s["critical_stack"]["scenes"] == 0
+    assert s["critical_stack"]["baseline"]["mask_iou"]["mean"] is None

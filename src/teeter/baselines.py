@@ -376,23 +376,6 @@ def analytic_judge(scene: Scene) -> AnalyticResult:
     )
 
 
-def critical_substack(result: AnalyticResult) -> list[int]:
-    """The analytic judge's critical sub-stack: its critical block and everything resting on it,
-    transitively (the load whose margin is the tower's smallest), sorted."""
-    above: list[list[int]] = [[] for _ in result.supports]
-    for i, under in enumerate(result.supports):
-        for j in under:
-            if j >= 0:
-                above[j].append(i)
-    seen, todo = {result.critical}, [result.critical]
-    while todo:
-        for k in above[todo.pop()]:
-            if k not in seen:
-                seen.add(k)
-                todo.append(k)
-    return sorted(seen)
-
-
 def analytic_p_fall(margin: float) -> float:
     """The analytic judge's fall score for a margin (m): above 0.5 exactly when margin < 0."""
     if margin == -math.inf:

@@ -429,7 +429,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         pretrained=_pretrained_arg(args.pretrained),
         mirror=not args.no_mirror,
         **given(args, *_TRAIN_OPTIONS, "lr", "val_fraction", "threads", "loader_workers"),
-        **given(args, "target", "mask_weight"),
+        **given(args, "mask_weight"),
     )
     try:
         ev = train_and_evaluate(config, resume=args.resume, progress=not args.quiet, **given(args, "verify"))
@@ -488,7 +488,7 @@ def cmd_models(args: argparse.Namespace) -> int:
     return 0
 
 
-_TRAIN_OPTIONS = ("model", "epochs", "size", "batch_size", "max_train_per_group", "seed", "device")
+_TRAIN_OPTIONS = ("model", "epochs", "size", "batch_size", "max_train_per_group", "seed", "device", "target")
 """Options of both ``train`` and ``experiment``, named as TrainConfig and ExperimentConfig name them."""
 
 
@@ -974,6 +974,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--max-train-per-group", type=_positive("--max-train-per-group"), default=ex("max_train_per_group")
     )
     e.add_argument("--pilot-models", default=None, help="comma-separated (default: the paper's three + 2)")
+    e.add_argument(
+        "--target",
+        default=ex("target"),
+        help="label, mask or both (fall masks need block masks; default %(default)s)",
+    )
     e.add_argument("--seed", type=int, default=ex("seed"), help="default %(default)s")
     e.add_argument("--device", default=ex("device"), help="default %(default)s")
     _add_verify_flag(e, ex("verify"))

@@ -54,6 +54,9 @@ class ExperimentConfig:
     val_fraction: float = 0.1
     seed: int = 0
     device: str = "auto"
+    target: str = "label"
+    """What the runs learn: label, mask or both (:attr:`teeter.training.TrainConfig.target`); the
+    pilot's models without a fall-mask decoder learn the label."""
     pilot_models: tuple[str, ...] = PILOT_MODELS
     pilot_groups: tuple[str, ...] = PILOT_GROUPS
     pilot_epochs: int | None = None
@@ -145,7 +148,15 @@ def _each_model(ec: ExperimentConfig, groups: tuple[str, ...]) -> list[RunSpec]:
     }
     return [
         RunSpec(
-            m, pilot, pilot, {"model": m, "pretrained": ec.pretrained if m in PRETRAINABLE else False, **over}
+            m,
+            pilot,
+            pilot,
+            {
+                "model": m,
+                "pretrained": ec.pretrained if m in PRETRAINABLE else False,
+                "target": ec.target if m.startswith("towernet") else "label",
+                **over,
+            },
         )
         for m in ec.pilot_models
     ]
@@ -290,6 +301,10 @@ def run_setup(setup: Setup, ec: ExperimentConfig, progress: Progress | None = No
         }
         if setup.pooled:
             result["pooled"] = cell(ev["pooled"])
+        if "masks" in ev and "model" in ev["masks"]:
+            gallery = Path(cfg.out) / "fall-masks.png"
+            shown = gallery.relative_to(ec.out).as_posix() if gallery.exists() else None
+            result.setdefault("masks", {})[spec.name] = {**ev["masks"], "gallery": shown}
     result["groups"] = tuple(dict.fromkeys(g for s in specs for g in (*s.train, *s.test)))
     if progress is None:
         bar.close()

@@ -169,10 +169,13 @@ def _cache_key(data: Path, rows: pd.DataFrame, size: int, kind: str = "image") -
     picture as the index records it (``image_sha256``), so a replaced picture whose digest the
     index was given again is decoded again. An index without digests (teeter before checksums)
     keys on each picture's path, size in bytes and modification time instead. ``kind`` "fall"
-    keys fall masks on the block masks' digests and the ``moved`` lists instead."""
-    column = "image" if kind == "image" else "mask"
+    keys fall masks on the pictures they are read from (:func:`_fall_column`) and the ``moved``
+    lists instead."""
+    column = "image" if kind == "image" else _fall_column(rows)
     h = hashlib.sha256(
-        f"teeter-cache-2/{size}\n".encode() if kind == "image" else f"teeter-fall-1/{size}\n".encode()
+        f"teeter-cache-2/{size}\n".encode()
+        if kind == "image"
+        else f"teeter-fall-1/{size}/{column}\n".encode()
     )
     h.update("\n".join(rows["scene_id"]).encode())
     if kind == "fall":
@@ -207,9 +210,12 @@ def _cached_block(
         bar = tqdm(paths, desc=f"decode {group} {split}", unit="img", disable=not progress, leave=False)
         tensor = torch.stack([decode_image(p, size) for p in bar])
     else:
-        pairs = list(zip(full["mask"], full["moved"], strict=True))
+        column = _fall_column(full)
+        pairs = list(zip(full[column], full["moved"], strict=True))
         bar = tqdm(pairs, desc=f"fall masks {group} {split}", unit="img", disable=not progress, leave=False)
-        tensor = torch.stack([torch.from_numpy(read_fall_mask(data / m, moved, size)) for m, moved in bar])
+        tensor = torch.stack(
+            [torch.from_numpy(read_fall_mask(data / m, moved, size, column)) for m, moved in bar]
+        )
     try:
         with atomic_path(path) as tmp:
             torch.save({"key": key, "ids": list(full["scene_id"]), "images": tensor}, tmp)
@@ -232,12 +238,24 @@ def read_block_mask(path: str | Path, size: int | None = None) -> np.ndarray:
         raise TrainError(f"cannot read block mask {path}: not a readable PNG ({type(e).__name__})") from None
 
 
-def read_fall_mask(path: str | Path, moved: Any, size: int) -> np.ndarray:
-    """A scene's fall mask, uint8 size x size, 1 on the blocks that moved
-    (:func:`teeter.scoring.fall_mask`)."""
-    from .scoring import fall_mask
+def _fall_column(rows: pd.DataFrame) -> str:
+    """Where fall masks are read from: the index's stored fall masks (``fall_mask``, 255 = falls)
+    when every row has one, else the block masks (``mask``), restricted to ``moved`` here."""
+    if "fall_mask" in rows.columns and rows["fall_mask"].notna().all():
+        return "fall_mask"
+    return "mask"
 
-    return fall_mask(read_block_mask(path, size), [int(k) for k in moved]).astype(np.uint8)
+
+def read_fall_mask(path: str | Path, moved: Any, size: int, column: str = "mask") -> np.ndarray:
+    """A scene's fall mask, uint8 size x size, 1 on the blocks that moved: from a stored fall mask
+    (``column`` "fall_mask", nonzero = falls) or a block mask restricted to ``moved``
+    (:func:`teeter.rendering.fall_mask`), resized by nearest neighbour."""
+    from .rendering import fall_mask
+
+    pixels = read_block_mask(path, size)
+    if column == "mask":
+        pixels = fall_mask(pixels, [int(k) for k in moved])
+    return (pixels > 0).astype(np.uint8)
 
 
 def load_images(data: str | Path, rows: pd.DataFrame, size: int, progress: bool = False) -> torch.Tensor:
@@ -251,21 +269,24 @@ def load_images(data: str | Path, rows: pd.DataFrame, size: int, progress: bool 
 
 
 def load_fall_masks(data: str | Path, rows: pd.DataFrame, size: int, progress: bool = False) -> torch.Tensor:
-    """N x size x size uint8 fall masks for ``rows`` (1 on the pixels of blocks that moved): each
-    scene's block-id mask (index column ``mask``) restricted to its ``moved`` blocks, resized by
-    nearest neighbour, cached beside the pictures (DATA/cache/<size>px/<group>-<split>.fall.pt).
-    TrainError when a scene has no block mask."""
+    """N x size x size uint8 fall masks for ``rows`` (1 on the pixels of blocks that moved): the
+    stored fall masks (index column ``fall_mask``) where the index has them, else each scene's
+    block-id mask (``mask``) restricted to its ``moved`` blocks; resized by nearest neighbour and
+    cached beside the pictures (DATA/cache/<size>px/<group>-<split>.fall.pt). TrainError when a
+    scene has neither."""
     return _load_blocks(data, rows, size, progress, "fall")
 
 
 def _require_block_masks(data: Path, rows: pd.DataFrame) -> None:
-    """TrainError unless every scene of ``rows`` has a block mask (the fall mask is drawn from it)."""
+    """TrainError unless every scene of ``rows`` has a fall mask or a block mask to draw it from."""
+    if _fall_column(rows) == "fall_mask":
+        return
     missing = int(rows["mask"].isna().sum()) if "mask" in rows.columns else len(rows)
     if missing:
         raise TrainError(
             f"{missing} of {len(rows)} scenes of {rows['group'].iloc[0]} in {data} have no block mask, "
-            "and the fall mask is drawn from it; make the dataset with `teeter generate --mask`, or "
-            "re-render it with block masks"
+            "and the fall mask is drawn from it; make the dataset with teeter generate --mask, or "
+            "re-render it with masks: teeter render DIR --out DIR2 --mask"
         )
 
 

@@ -582,6 +582,9 @@ def experiment_sections(results: dict[str, dict[str, Any]], base: Path) -> list[
                 text += f" Over the 4-block groups: {percent(aggregate(four).mean)}."
             blocks.append(Paragraph(text))
         blocks += [Figure(fig, fig, base / fig) for fig in res.get("figures", [])]
+        for run, scores in res.get("masks", {}).items():
+            gallery = base / scores["gallery"] if scores.get("gallery") else None
+            blocks += mask_blocks(scores, gallery, base, f"Which blocks fall: {shown.title}, run {run}")
     return blocks
 
 
@@ -653,7 +656,7 @@ def mask_table(scores: dict[str, Any]) -> Table:
             f"{percent(first['accuracy'])} ({percent_range(first['ci95'])}, n={first['n']})",
         ]
 
-    crit = scores["critical_substack"]
+    crit = scores["critical_stack"]
     rows = [
         row("model", scores["model"], scores["scenes"]),
         row("top block falls", scores["top_block"], scores["scenes"]),
@@ -669,9 +672,12 @@ def mask_table(scores: dict[str, Any]) -> Table:
     )
 
 
-def mask_blocks(scores: dict[str, Any], figure: Path | None, base: Path) -> list[report.Block]:
-    """A report section on fall masks: the table, how to read it and the gallery."""
-    blocks: list[report.Block] = [Heading("Which blocks fall", 2), mask_table(scores)]
+def mask_blocks(
+    scores: dict[str, Any], figure: Path | None, base: Path, title: str = "Which blocks fall"
+) -> list[report.Block]:
+    """A report section on fall masks: the table, how to read it and the gallery (``figure``, a
+    path under ``base``, the report's folder)."""
+    blocks: list[report.Block] = [Heading(title, 2), mask_table(scores)]
     blocks.append(
         Paragraph(
             "Mask IoU: per unstable test scene, the intersection over union of the pixels predicted to "

@@ -205,10 +205,11 @@ TOP_TOLERANCE = 1e-3
 
 
 def fall_mask(block_mask: Any, moved: Sequence[int]) -> np.ndarray:
-    """The fall mask of a scene: its block-id mask (0 = no block, k + 1 = block k, as
-    ``teeter generate --mask`` writes it) restricted to the blocks in ``moved``; bool, same shape."""
-    ids = np.asarray(list(moved), dtype=np.int64) + 1
-    return np.isin(np.asarray(block_mask), ids)
+    """The fall mask of a scene as bool: its block-id mask (0 = no block, k + 1 = block k)
+    restricted to the blocks in ``moved`` (:func:`teeter.rendering.fall_mask`)."""
+    from .rendering import fall_mask as drawn
+
+    return drawn(np.asarray(block_mask), list(moved)) > 0
 
 
 def top_blocks(heights: Sequence[float], tolerance: float = TOP_TOLERANCE) -> list[int]:
@@ -234,20 +235,12 @@ def iou(pred: Any, true: Any) -> float:
     return float((a & b).sum() / union) if union else 1.0
 
 
-def first_to_fall(first_exceeded: Sequence[float | None]) -> set[int]:
-    """The block(s) whose displacement first exceeded tau (the earliest time; ties all count)."""
-    t = np.array([np.nan if v is None else v for v in first_exceeded], dtype=float)
-    if not np.isfinite(t).any():
-        return set()
-    return {int(k) for k in np.flatnonzero(t == np.nanmin(t))}
-
-
 @dataclass(frozen=True)
 class MaskScene:
     """One test scene as the mask metrics see it: the predicted fall probability per pixel, the
     block-id mask (same size), which blocks moved, when each first moved, each block's centre
-    height, and a baseline's answer (``critical``: the analytic judge's critical sub-stack, None
-    where it has none)."""
+    height, and the analytic judge's fall set (``critical``: its ``critical_stack``, the load of
+    the lowest block whose load's centre of mass leaves its support; None where it has none)."""
 
     prob: np.ndarray
     block_mask: np.ndarray
@@ -276,6 +269,8 @@ def _judge_scores(
 ) -> dict[str, Any]:
     """Mask IoU, per-block and first-block accuracy of one judge; ``answer(scene)`` gives its
     fall mask, the blocks it says fall, and the block it says falls first."""
+    from .physics import first_moved
+
     ious, block_right, block_n, first_right, first_n = [], 0, 0, 0, 0
     for s in scenes:
         pred_mask, falls, first = answer(s)
@@ -284,7 +279,7 @@ def _judge_scores(
         moved = set(s.moved)
         block_right += sum((int(k) in falls) == (int(k) in moved) for k in seen)
         block_n += len(seen)
-        truth = first_to_fall(s.first_exceeded)
+        truth = set(first_moved(s.first_exceeded))
         if truth:
             first_n += 1
             first_right += int(first in truth)
@@ -328,9 +323,9 @@ def mask_scores(scenes: Sequence[MaskScene], threshold: float = THRESHOLD) -> di
     pixels is above ``threshold``, scored against ``moved`` (Wilson CI). ``first_block_accuracy``:
     of the blocks judged to fall, the one seen highest in the picture (none judged to fall: the
     block with the highest mean probability), against the block(s) that first moved. Baselines:
-    ``top_block`` (the highest block(s) fall, the highest first) and, on the scenes where the
-    analytic judge names one, ``critical_substack`` (its critical block and everything resting on
-    it fall, the highest of them first), with the model scored on those same scenes beside it.
+    ``top_block`` (the highest block(s) fall, the highest first) and, on the scenes the analytic
+    judge can judge, ``critical_stack`` (its critical sub-stack falls, the highest of its blocks
+    first), with the model scored on those same scenes beside it.
     """
     out: dict[str, Any] = {
         "scenes": len(scenes),
@@ -339,7 +334,7 @@ def mask_scores(scenes: Sequence[MaskScene], threshold: float = THRESHOLD) -> di
         "top_block": _judge_scores(scenes, lambda s: _blocks_answer(s, top_blocks(s.heights))),
     }
     judged = [s for s in scenes if s.critical is not None]
-    out["critical_substack"] = {
+    out["critical_stack"] = {
         "scenes": len(judged),
         "baseline": _judge_scores(judged, lambda s: _blocks_answer(s, list(s.critical or ()))),
         "model": _judge_scores(judged, lambda s: _model_answer(s, threshold)),

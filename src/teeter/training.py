@@ -804,7 +804,7 @@ def evaluate_masks(
     unstable scenes of one split of a dataset folder with block masks; with ``run``, also
     RUN/fall-masks.png (the gallery) and RUN/report.md and report.html (the metrics beside the
     baselines, and the gallery). A dataset without block masks (or tar shards) gets a note instead."""
-    from .baselines import BaselineError, analytic_judge, critical_substack
+    from .baselines import BaselineError, analytic_judge
     from .feeds import read_block_mask
     from .results import mask_blocks, plot_fall_masks
     from .scenes import scene_from_dict
@@ -821,10 +821,13 @@ def evaluate_masks(
     scenes = []
     for row, prob in zip(rows.itertuples(index=False), probs, strict=True):
         scene = scene_from_dict(json.loads(row.scene), check=False)
-        try:
-            critical: tuple[int, ...] | None = tuple(critical_substack(analytic_judge(scene)))
-        except BaselineError:
-            critical = None
+        stored = getattr(row, "critical_stack", None)
+        critical: tuple[int, ...] | None = None if stored is None else tuple(int(k) for k in stored)
+        if critical is None:
+            try:
+                critical = tuple(analytic_judge(scene).critical_stack)
+            except BaselineError:
+                pass
         scenes.append(
             MaskScene(
                 prob=prob,
