@@ -252,3 +252,29 @@ def test_mask_scores_first_block_and_missing_baseline() -> None:
     assert s["top_block"]["first_block_accuracy"]["accuracy"] == 0.0
     assert s["critical_stack"]["scenes"] == 0
     assert s["critical_stack"]["baseline"]["mask_iou"]["mean"] is None
+
+
+def test_experiment_report_shows_the_fall_masks(masked: Path, tmp_path: Path) -> None:
+    from teeter.experiments import SETUPS, ExperimentConfig, run_setup
+    from teeter.results import write_report
+
+    out = tmp_path / "exp"
+    ec = ExperimentConfig(
+        data=str(masked),
+        out=str(out),
+        model="towernet-s",
+        epochs=1,
+        size=32,
+        batch_size=4,
+        val_fraction=0.25,
+        target="both",
+        progress=False,
+    )
+    result = run_setup(SETUPS["general"], ec)
+    masks = result["masks"]["all"]
+    assert masks["gallery"] == "general/runs/all/fall-masks.png"
+    assert json.loads((out / "general" / "results.json").read_text())["masks"]["all"]["scenes"] > 0
+    write_report(out, "t", [], {"general": result})
+    md = (out / "report.md").read_text()
+    assert "## Which blocks fall: " in md and "(general/runs/all/fall-masks.png)" in md
+    assert "| top block falls |" in md
