@@ -206,6 +206,8 @@ class StabilityNet(nn.Module):
             if masks:
                 raise ModelError("this model was trained on the fall label only; it gives no fall masks")
             return self.body(x).squeeze(1)
+        # the decoder runs even when only the logit is asked for, so that recomputing the
+        # batch-norm statistics with a plain forward pass (training.recalibrate_batchnorm) sets its too
         logit, pixels = self.body(x, masks=True)
         pixels = nn.functional.interpolate(pixels, size=x.shape[-2:], mode="bilinear", align_corners=False)
         pixels = pixels.squeeze(1)
