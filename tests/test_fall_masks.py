@@ -106,6 +106,17 @@ def test_decoder_gives_one_logit_and_a_map_the_input_size(size: int) -> None:
     assert fall.shape == (3, size, size) and float(fall.min()) >= 0 and float(fall.max()) <= 1
 
 
+def test_batchnorm_recalibration_reaches_the_decoder() -> None:
+    """Validation recomputes batch-norm statistics with a plain forward pass; the decoder's too."""
+    from teeter.training import recalibrate_batchnorm
+
+    torch.manual_seed(0)
+    net, _ = build_model("towernet-s", target="both")
+    recalibrate_batchnorm(net, torch.randint(0, 256, (8, 3, 32, 32), dtype=torch.uint8), torch.device("cpu"))
+    norm = net.body.decoder.up_half[1]
+    assert float(norm.running_mean.abs().sum()) > 0 and int(norm.num_batches_tracked) == 1
+
+
 def test_mask_only_model_answers_falls_from_its_pixels() -> None:
     torch.manual_seed(0)
     net, _ = build_model("towernet-s", target="mask")
