@@ -74,6 +74,23 @@ def test_fall_mask_is_the_block_mask_restricted_to_moved_blocks(masked: Path) ->
     assert np.array_equal(load_fall_masks(masked, index, 32).numpy(), got)
 
 
+def test_fall_masks_from_stored_fall_masks_or_block_masks_agree(masked: Path, tmp_path: Path) -> None:
+    """generate --mask stores fall masks; an index without them (a dataset re-rendered before they
+    existed) gets them drawn from the block masks, the same pixels."""
+    import shutil
+
+    index = load_index(masked)
+    assert index["fall_mask"].notna().all()
+    stored = load_fall_masks(masked, index, 32).numpy()
+    copy = tmp_path / "no-fall-masks"
+    shutil.copytree(masked, copy, ignore=shutil.ignore_patterns("cache", "fall_masks"))
+    index.drop(columns=["fall_mask", "fall_mask_sha256", "fall_mask_bytes"]).to_parquet(
+        copy / "index.parquet"
+    )
+    drawn = load_fall_masks(copy, load_index(copy), 32).numpy()
+    assert np.array_equal(drawn, stored) and drawn.any()
+
+
 def test_fall_mask_by_hand() -> None:
     ids = np.array([[0, 1, 1], [2, 2, 0], [3, 0, 3]])  # blocks 0, 1, 2
     assert fall_mask(ids, [1, 2]).tolist() == [[0, 0, 0], [1, 1, 0], [1, 0, 1]]
