@@ -109,7 +109,7 @@ class TrainConfig:
     """Scenes held to shuffle a shard stream (shards only)."""
     target: str = "label"
     """What the model learns to answer: ``label`` (falls or not), ``mask`` (which pixels fall) or
-    ``both`` (docs/learning.md#fall-masks)."""
+    ``both`` (docs/learning.md#fall-masks-which-blocks-fall)."""
     mask_weight: float = 1.0
     """Weight of the fall-mask loss (pixel BCE + soft Dice) beside the label's BCE (``both``)."""
 
