@@ -24,6 +24,8 @@ from teeter.scoring import (
 from teeter.training import TrainConfig, TrainError, load_model, refuse_other_run, train_and_evaluate
 
 GROUPS = ("4B-2D-Uni", "10B-2D-Uni")
+TINY_RUN = dict(model="towernet-s", epochs=1, size=32, batch_size=4, val_fraction=0.25, target="both")
+"""A real run in seconds: 1 epoch of the small towernet on label and fall mask together."""
 
 
 @pytest.fixture(scope="module")
@@ -39,16 +41,7 @@ def masked(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def both_run(masked: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
     """A real 1-epoch towernet-s trained on label and fall mask together."""
     run = tmp_path_factory.mktemp("runs") / "both"
-    cfg = TrainConfig(
-        data=str(masked),
-        out=str(run),
-        model="towernet-s",
-        epochs=1,
-        size=32,
-        batch_size=4,
-        val_fraction=0.25,
-        target="both",
-    )
+    cfg = TrainConfig(data=str(masked), out=str(run), **TINY_RUN)
     return run, train_and_evaluate(cfg, progress=False)
 
 
@@ -287,17 +280,7 @@ def test_experiment_report_shows_the_fall_masks(masked: Path, tmp_path: Path) ->
     from teeter.results import write_report
 
     out = tmp_path / "exp"
-    ec = ExperimentConfig(
-        data=str(masked),
-        out=str(out),
-        model="towernet-s",
-        epochs=1,
-        size=32,
-        batch_size=4,
-        val_fraction=0.25,
-        target="both",
-        progress=False,
-    )
+    ec = ExperimentConfig(data=str(masked), out=str(out), progress=False, **TINY_RUN)
     result = run_setup(SETUPS["general"], ec)
     masks = result["masks"]["all"]
     assert masks["gallery"] == "general/runs/all/fall-masks.png"
