@@ -804,6 +804,7 @@ def evaluate_masks(
     unstable scenes of one split of a dataset folder with block masks; with ``run``, also
     RUN/fall-masks.png (the gallery) and RUN/report.md and report.html (the metrics beside the
     baselines, and the gallery). A dataset without block masks (or tar shards) gets a note instead."""
+    from . import report
     from .baselines import BaselineError, analytic_judge
     from .feeds import read_block_mask
     from .results import mask_blocks, plot_fall_masks
@@ -833,7 +834,7 @@ def evaluate_masks(
                 prob=prob,
                 block_mask=read_block_mask(Path(data) / row.mask, size),
                 moved=tuple(int(k) for k in row.moved),
-                first_exceeded=tuple(float(t) for t in row.first_exceeded),
+                first_exceeded=tuple(math.nan if t is None else float(t) for t in row.first_exceeded),
                 heights=tuple(float(b.position[2]) for b in scene.blocks),
                 critical=critical,
             )
@@ -848,8 +849,6 @@ def evaluate_masks(
             [f"{rows['scene_id'][k]}" for k in shown],
             run / "fall-masks.png",
         )
-        from . import report
-
         title = f"Fall masks of {run.name}"
         blocks = [report.Heading(title), *mask_blocks(scores, figure, run)]
         report.write(blocks, run / "report.md", run / "report.html", title=title)
