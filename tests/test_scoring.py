@@ -13,7 +13,6 @@ from teeter.scenes import Block, Scene
 from teeter.scoring import (
     ScoringError,
     first_block_accuracy,
-    first_blocks,
     load_scores,
     metrics,
     read_predictions,
@@ -152,9 +151,11 @@ def test_score_refuses_unknown_and_missing_scenes_in_one_line(data, tmp_path, ca
 
 
 def test_first_block_to_move_ties_and_accuracy() -> None:
-    assert first_blocks([math.nan, 0.27, 0.17, 0.14]) == [3]
-    assert first_blocks([None, 0.1, 0.1, 0.3]) == [1, 2], "blocks crossing at the same time all count"
-    assert first_blocks([math.nan, None]) == [] and first_blocks([]) == []
+    from teeter.physics import first_moved
+
+    assert first_moved([math.nan, 0.27, 0.17, 0.14]) == [3]
+    assert first_moved([None, 0.1, 0.1, 0.3]) == [1, 2], "blocks crossing at the same time all count"
+    assert first_moved([math.nan, None]) == [] and first_moved([]) == []
     # items: first blocks [3], [1, 2], [0], [2]; picks 3 (right), 2 (right, a tie), -1 (background), None
     got = first_block_accuracy([3, 2, -1, None], [[3], [1, 2], [0], [2]])
     assert (got["n"], got["correct"], got["accuracy"]) == (4, 2, 0.5)

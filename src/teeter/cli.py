@@ -447,6 +447,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         pretrained=_pretrained_arg(args.pretrained),
         mirror=not args.no_mirror,
         **given(args, *_TRAIN_OPTIONS, "lr", "val_fraction", "threads", "loader_workers"),
+        **given(args, "mask_weight"),
     )
     try:
         ev = train_and_evaluate(config, resume=args.resume, progress=not args.quiet, **given(args, "verify"))
@@ -469,7 +470,7 @@ def cmd_predict(args: argparse.Namespace) -> int:
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", SizeWarning)
-        rows = predict_images(args.model, args.images)
+        rows = predict_images(args.model, args.images, masks=args.masks)
     for w in caught:
         if issubclass(w.category, SizeWarning):
             sys.stderr.write(f"teeter predict: warning: {w.message}\n")
@@ -509,7 +510,7 @@ def cmd_models(args: argparse.Namespace) -> int:
     return 0
 
 
-_TRAIN_OPTIONS = ("model", "epochs", "size", "batch_size", "max_train_per_group", "seed", "device")
+_TRAIN_OPTIONS = ("model", "epochs", "size", "batch_size", "max_train_per_group", "seed", "device", "target")
 """Options of both ``train`` and ``experiment``, named as TrainConfig and ExperimentConfig name them."""
 
 
@@ -988,6 +989,18 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument(
         "--max-train-per-group", type=_positive("--max-train-per-group"), default=tc("max_train_per_group")
     )
+    t.add_argument(
+        "--target",
+        default=tc("target"),
+        help="label (falls or not), mask (which pixels fall; needs block masks) or both "
+        "(default %(default)s)",
+    )
+    t.add_argument(
+        "--mask-weight",
+        type=float,
+        default=tc("mask_weight"),
+        help="weight of the fall-mask loss beside the label's (default %(default)s)",
+    )
     t.add_argument("--no-mirror", action="store_true", help="no left-right mirror augmentation")
     t.add_argument("--seed", type=int, default=tc("seed"), help="default %(default)s")
     t.add_argument("--device", default=tc("device"), help="auto (cuda, mps, cpu), cpu, cuda, mps")
@@ -1011,6 +1024,12 @@ def build_parser() -> argparse.ArgumentParser:
         required=True,
         help="a shipped model's name (teeter models lists them, e.g. paper), a run folder (its best.pt) "
         "or a checkpoint .pt; pictures are resized to the model's size as training did",
+    )
+    q.add_argument(
+        "--masks",
+        default=None,
+        help="folder for <image stem>.fall.png: each pixel's fall probability as grey 0-255, the picture's "
+        "size (needs a model trained with --target mask or both)",
     )
     q.add_argument("images", nargs="+", help="PNG/JPEG pictures of towers")
     q.set_defaults(func=cmd_predict)
@@ -1064,6 +1083,11 @@ def build_parser() -> argparse.ArgumentParser:
         )
         x.add_argument(
             "--pilot-models", default=None, help="comma-separated (default: the paper's three + 2)"
+        )
+        x.add_argument(
+            "--target",
+            default=ex("target"),
+            help="label, mask or both (fall masks need block masks; default %(default)s)",
         )
         x.add_argument("--seed", type=int, default=ex("seed"), help="default %(default)s")
         x.add_argument("--device", default=ex("device"), help="default %(default)s")

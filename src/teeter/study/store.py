@@ -380,10 +380,11 @@ def _write_db(
 
 def _first_and_top(row: pd.Series) -> tuple[str, int]:
     """A scene's first block(s) to move (JSON list, empty when it stands) and its top block."""
+    from ..physics import first_moved
     from ..scenes import scene_from_dict
-    from ..scoring import first_blocks, top_block
+    from ..scoring import top_block
 
-    first = first_blocks(list(row["first_exceeded"]) if row["first_exceeded"] is not None else [])
+    first = first_moved(list(row["first_exceeded"]) if row["first_exceeded"] is not None else [])
     return json.dumps(first), top_block(scene_from_dict(json.loads(row["scene"]), check=False))
 
 
