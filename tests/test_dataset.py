@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import pandas as pd
@@ -571,3 +572,86 @@ def test_a_corrupt_card_is_one_line(one_worker, tmp_path):
         load_card(copy)
     one_line_error(run_cli("render", str(copy), "--out", str(tmp_path / "again")), "is not a dataset card")
     assert not (tmp_path / "again").exists()
+
+
+# --- the physics engine ---------------------------------------------------------------------
+
+MUJOCO = GenerateConfig(
+    groups=("4B-2D-Uni", "10B-3D-NonUni"),
+    per_group=3,
+    size=32,
+    seed=4,
+    nudges=1,
+    engine="mujoco",
+    early_exit=True,
+)
+
+
+def test_a_mujoco_dataset_is_the_same_bytes_from_the_same_seed_and_records_its_engine(tmp_path):
+    generate(tmp_path / "a", MUJOCO, workers=1, progress=False)
+    generate(tmp_path / "b", MUJOCO, workers=2, progress=False)
+    assert digest(tmp_path / "a") == digest(tmp_path / "b")
+    assert (tmp_path / "a" / "index.parquet").read_bytes() == (tmp_path / "b" / "index.parquet").read_bytes()
+    card = load_card(tmp_path / "a")
+    assert card["engine"]["name"] == "mujoco" and card["engine"]["version"] == card["versions"]["mujoco"]
+    assert card["engine"]["settings"]["cone"] == "pyramidal" and card["parameters"]["early_exit"] is True
+    assert "--engine mujoco --early-exit" in card["command"]
+    index = load_index(tmp_path / "a")
+    scene = get_scene(tmp_path / "a", index["scene_id"][0])
+    from teeter.physics import simulate
+
+    again = simulate(scene, engine="mujoco", early_exit=True)
+    assert again.stable == index["stable"][0] and list(index["displacement"][0]) == again.displacement
+
+
+def test_the_engine_and_the_early_exit_are_refused_on_resume_if_they_differ(tmp_path):
+    base = GenerateConfig(groups=("4B-2D-Uni",), per_group=2, size=32, nudges=0)
+    generate(tmp_path / "d", base, workers=1, progress=False)
+    assert load_card(tmp_path / "d")["engine"]["name"] == "bullet"
+    index = (tmp_path / "d" / "index.parquet").read_bytes()
+    with pytest.raises(DatasetError, match="engine differ"):
+        generate(tmp_path / "d", replace(base, engine="mujoco"), workers=1)
+    result = run_cli(
+        "generate",
+        "--out",
+        str(tmp_path / "d"),
+        "--groups",
+        "4B-2D-Uni",
+        "--per-group",
+        "2",
+        "--size",
+        "32",
+        "--nudges",
+        "0",
+        "--early-exit",
+    )
+    assert result.returncode == 2 and "early_exit differ" in result.stderr
+    assert (tmp_path / "d" / "index.parquet").read_bytes() == index
+
+
+def test_a_bad_engine_name_exits_2_with_one_line(tmp_path):
+    for command in (["generate", "--out", str(tmp_path / "x")], ["simulate", str(tmp_path / "t.json")]):
+        result = run_cli(*command, "--engine", "physx")
+        assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1
+        assert "invalid choice: 'physx' (choose from 'bullet', 'mujoco')" in result.stderr
+    from teeter.physics import EngineError
+
+    with pytest.raises(EngineError, match="valid engines: bullet, mujoco"):
+        generate(tmp_path / "y", GenerateConfig(engine="physx"), workers=1)
+    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
+
+
+def test_without_mujoco_its_engine_is_one_line_naming_the_install_command(tmp_path):
+    scene = tmp_path / "t.json"
+    scene.write_text(json.dumps({"blocks": [{"size": [0.2, 0.2, 0.6], "position": [0, 0, 0.3]}]}))
+    # the interpreter as it is where MuJoCo is not installed: importing it raises ImportError
+    hide = (
+        "import sys; sys.modules['mujoco'] = None; from teeter.cli import main; sys.exit(main(sys.argv[1:]))"
+    )
+    for command in (["generate", "--out", str(tmp_path / "x"), "--per-group", "2"], ["simulate", str(scene)]):
+        result = subprocess.run(
+            [sys.executable, "-c", hide, *command, "--engine", "mujoco"], capture_output=True, text=True
+        )
+        assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1, result.stderr
+        assert "needs MuJoCo, which is not installed: python3 -m pip install 'mujoco>=3.1'" in result.stderr
+    assert not (tmp_path / "x").exists()

@@ -1,12 +1,13 @@
-"""Classic statics through real Bullet: what must stand stands, what must fall falls."""
+"""Classic statics through real Bullet and real MuJoCo: what must stand stands, what must fall falls."""
 
 import math
 
 import numpy as np
 import pytest
 
-from teeter.physics import PhysicsParams, is_fragile, nudged, simulate
-from teeter.scenes import Block, Scene, boxes_overlap
+from teeter.physics import ENGINES, PhysicsParams, is_fragile, nudged, simulate
+from teeter.samplers import SAMPLERS, get_sampler
+from teeter.scenes import Block, Scene, block_rng, boxes_overlap, parse_group
 
 LYING = (0.0, math.sqrt(0.5), 0.0, math.sqrt(0.5))
 """Long axis along x: a 0.6 m wide, 0.2 m tall plank across the image."""
@@ -29,21 +30,26 @@ def harmonic(n: int, scale: float) -> Scene:
     return stack(xs)
 
 
-def test_single_block_stands():
-    result = simulate(Scene([Block(UNI, (0, 0, 0.3))]))
+@pytest.fixture(params=ENGINES)
+def engine(request):
+    return request.param
+
+
+def test_single_block_stands(engine):
+    result = simulate(Scene([Block(UNI, (0, 0, 0.3))]), engine=engine)
     assert result.stable
     assert result.moved == []
     assert result.max_displacement < 1e-3
 
 
-def test_aligned_column_of_ten_lying_blocks_stands():
-    result = simulate(stack([0.0] * 10))
+def test_aligned_column_of_ten_lying_blocks_stands(engine):
+    result = simulate(stack([0.0] * 10), engine=engine)
     assert result.stable, result.max_displacement
 
 
 @pytest.mark.parametrize("offset, stands", [(0.25, True), (0.35, False)])
-def test_top_block_falls_exactly_when_its_centre_is_beyond_the_edge(offset, stands):
-    result = simulate(stack([0.0, offset]))
+def test_top_block_falls_exactly_when_its_centre_is_beyond_the_edge(offset, stands, engine):
+    result = simulate(stack([0.0, offset]), engine=engine)
     assert result.stable is stands
     if not stands:
         assert result.moved == [1]
@@ -51,18 +57,18 @@ def test_top_block_falls_exactly_when_its_centre_is_beyond_the_edge(offset, stan
 
 
 @pytest.mark.parametrize("scale, stands", [(0.9, True), (1.1, False)])
-def test_harmonic_overhang_inside_stands_and_beyond_falls(scale, stands):
-    assert simulate(harmonic(4, scale)).stable is stands
+def test_harmonic_overhang_inside_stands_and_beyond_falls(scale, stands, engine):
+    assert simulate(harmonic(4, scale), engine=engine).stable is stands
 
 
-def test_counterweight_saves_a_cantilever():
+def test_counterweight_saves_a_cantilever(engine):
     # a plank on a 0.2 m wide post, its centre 5 cm past the post's edge, tips over; an upright
     # block on its far end brings the joint centre of mass 5 cm inside the edge and holds it
     support = Block(UNI, (0.0, 0.0, 0.3))
     beam = Block(UNI, (0.15, 0.0, 0.7), LYING)
     weight = Block(UNI, (-0.05, 0.0, 1.1))
-    assert not simulate(Scene([support, beam])).stable
-    assert simulate(Scene([support, beam, weight])).stable
+    assert not simulate(Scene([support, beam]), engine=engine).stable
+    assert simulate(Scene([support, beam, weight]), engine=engine).stable
 
 
 def test_label_only_run_gives_the_full_runs_label_and_stops_early_on_falls():
@@ -74,12 +80,62 @@ def test_label_only_run_gives_the_full_runs_label_and_stops_early_on_falls():
     assert simulate(stands, label_only=True).stable == simulate(stands).stable is True
 
 
-def test_same_scene_same_result_whatever_ran_before():
+def test_same_scene_same_result_whatever_ran_before(engine):
     scene = harmonic(5, 1.0)
-    first = simulate(scene)
-    simulate(stack([0.0, 0.5, 0.9]))
-    again = simulate(scene)
+    first = simulate(scene, engine=engine)
+    simulate(stack([0.0, 0.5, 0.9]), engine=engine)
+    again = simulate(scene, engine=engine)
     assert again.final_positions == first.final_positions
+    assert again.to_dict() == first.to_dict()
+
+
+def test_a_block_slides_at_the_effective_friction_of_a_quarter_in_both_engines(engine):
+    # a plank pushed to 2 m/s slides x(t) = 2 t - mu g t^2 / 2: 0.604 m by 0.4 s at mu = 0.25
+    # (what pybullet's product of the two 0.5s gives), 0.408 m at mu = 0.5
+    from teeter.physics import open_world
+
+    world = open_world(engine, Scene([plank(0.0, 0)]))
+    if engine == "bullet":
+        from teeter._bullet import pb
+
+        pb.resetBaseVelocity(world.ids[0], [2.0, 0, 0], [0, 0, 0], physicsClientId=world.cid)
+    else:
+        world.data.qvel[0] = 2.0
+    for _ in range(40):
+        world.advance()
+    slid = world.positions()[0, 0]
+    world.close()
+    assert slid == pytest.approx(2.0 * 0.4 - 0.25 * 9.81 * 0.4**2 / 2, abs=0.01)
+
+
+def real_towers(per_group: int = 1) -> list[Scene]:
+    """Candidates of four groups from each sampler, as generate samples them."""
+    out = []
+    for sampler in SAMPLERS:
+        s = get_sampler(sampler)
+        for name in ("4B-2D-Uni", "6B-3D-NonUni", "10B-2D-NonUni", "14B-3D-Uni"):
+            g = parse_group(name)
+            out += [s.sample(g, block_rng(5, g, k), s.params()) for k in range(per_group)]
+    return out
+
+
+def test_early_exit_gives_the_full_runs_label_on_real_towers_and_stops_stable_ones_early(engine):
+    stopped_stable = 0
+    labels = set()
+    for scene in real_towers(2):
+        full, quick = simulate(scene, engine=engine), simulate(scene, engine=engine, early_exit=True)
+        assert quick.stable == full.stable
+        labels.add(full.stable)
+        stopped_stable += quick.stable and quick.early_exit and quick.simulated_time < full.simulated_time
+    assert labels == {True, False} and stopped_stable >= 2
+
+
+def test_the_stable_exit_waits_for_its_whole_window(engine):
+    column = stack([0.0, 0.0, 0.0])
+    short = simulate(column, PhysicsParams(stable_window=0.2), engine=engine, early_exit=True)
+    long = simulate(column, PhysicsParams(stable_window=0.8), engine=engine, early_exit=True)
+    assert short.stable and long.stable and short.early_exit and long.early_exit
+    assert 0.2 <= short.simulated_time < long.simulated_time and long.simulated_time >= 0.8
 
 
 def test_tau_decides_what_counts_as_moving():

@@ -1,8 +1,14 @@
-"""pybullet, imported without the build-time banner it prints at import (noise on every
-command's output, and errors must be one line)."""
+"""The Bullet engine (pybullet, the paper's): one scene in a fresh DIRECT client, built and
+stepped by the same command sequence every time. pybullet is imported without the build-time
+banner it prints at import (noise on every command's output, and errors must be one line)."""
+
+from __future__ import annotations
 
 import os
 import sys
+from typing import TYPE_CHECKING
+
+import numpy as np
 
 try:
     sys.stdout.flush()
@@ -21,4 +27,79 @@ try:
 except OSError:
     import pybullet as pb
 
-__all__ = ["pb"]
+if TYPE_CHECKING:
+    from .physics import PhysicsParams
+    from .scenes import Scene
+
+__all__ = ["BulletWorld", "pb"]
+
+
+def _token_visual(cid: int) -> int:
+    return pb.createVisualShape(pb.GEOM_BOX, halfExtents=[1e-3] * 3, physicsClientId=cid)
+
+
+class BulletWorld:
+    """``scene`` in its own Bullet client: rigid boxes (``useMaximalCoordinates=True``) on a
+    static plane, Bullet's default solver, stepped ``chunk`` steps of 1/hz at a time."""
+
+    def __init__(self, scene: Scene, params: PhysicsParams, chunk: int, gravity: float) -> None:
+        self.cid = cid = pb.connect(pb.DIRECT)
+        dt = 1.0 / params.hz
+        engine: dict[str, object] = {"fixedTimeStep": dt * chunk, "numSubSteps": chunk}
+        if params.solver_iterations is not None:
+            engine["numSolverIterations"] = params.solver_iterations
+        pb.setPhysicsEngineParameter(physicsClientId=cid, **engine)
+        pb.setGravity(0, 0, -gravity, physicsClientId=cid)
+        ground = pb.createMultiBody(
+            0,
+            pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=cid),
+            # a token visual, so the in-process TinyRenderer does not build its textured plane
+            # mesh (~5-10 ms per client); visuals play no part in the dynamics
+            # (benchmarks/bench_engine.py checks the final state bit for bit against a plain ground)
+            _token_visual(cid),
+            useMaximalCoordinates=True,
+            physicsClientId=cid,
+        )
+        pb.changeDynamics(
+            ground, -1, lateralFriction=params.friction, restitution=params.restitution, physicsClientId=cid
+        )
+        self.ids = []
+        for b in scene.blocks:
+            shape = pb.createCollisionShape(
+                pb.GEOM_BOX, halfExtents=[s / 2 for s in b.size], physicsClientId=cid
+            )
+            body = pb.createMultiBody(
+                params.density * b.volume,
+                shape,
+                basePosition=b.position,
+                baseOrientation=b.orientation,
+                useMaximalCoordinates=True,
+                physicsClientId=cid,
+            )
+            pb.changeDynamics(
+                body, -1, lateralFriction=params.friction, restitution=params.restitution, physicsClientId=cid
+            )
+            self.ids.append(body)
+        self.radius = np.array([np.linalg.norm(b.size) / 2 for b in scene.blocks])
+        self._states: list = []
+
+    def advance(self) -> None:
+        pb.stepSimulation(physicsClientId=self.cid)
+        self._states = [pb.getBasePositionAndOrientation(i, physicsClientId=self.cid) for i in self.ids]
+
+    def positions(self) -> np.ndarray:
+        return np.array([s[0] for s in self._states])
+
+    def orientations(self) -> np.ndarray:
+        """Unit quaternions [qx, qy, qz, qw], one row per block."""
+        return np.array([s[1] for s in self._states])
+
+    def speeds(self) -> np.ndarray:
+        """Per block, |v| + |omega| r (r: half its diagonal): a bound on the speed of any of its points."""
+        vel = [pb.getBaseVelocity(i, physicsClientId=self.cid) for i in self.ids]
+        lin = np.linalg.norm([v[0] for v in vel], axis=1)
+        ang = np.linalg.norm([v[1] for v in vel], axis=1)
+        return lin + ang * self.radius
+
+    def close(self) -> None:
+        pb.disconnect(self.cid)

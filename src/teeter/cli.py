@@ -90,7 +90,7 @@ def cmd_generate(args: argparse.Namespace) -> int:
         tower=tower,
         sampler=sampler,
         camera=_camera_arg(args),
-        **given(args, "per_group", "size", "seed", "nudges"),
+        **given(args, "per_group", "size", "seed", "nudges", "engine", "early_exit"),
     )
     executor = None
     if args.scheduler:
@@ -184,6 +184,27 @@ def _add_camera_flags(p: argparse.ArgumentParser, defaults: str) -> None:
     )
 
 
+def _add_engine_flags(p: argparse.ArgumentParser, engine: Default, early_exit: Default) -> None:
+    """--engine and --early-exit, as ``generate`` and ``simulate`` both take them."""
+    from .physics import ENGINES
+
+    p.add_argument(
+        "--engine",
+        choices=ENGINES,
+        default=engine,
+        help="physics engine: bullet (the paper's) or mujoco (faster; needs the mujoco extra) "
+        "(default %(default)s)",
+    )
+    p.add_argument(
+        "--early-exit",
+        action="store_const",
+        const=True,
+        default=early_exit,
+        help="stop a simulation once its label is settled: a block beyond tau, or every block still "
+        "for the validated stable window (docs/physics.md); the record is then the state at that time",
+    )
+
+
 def _dask_client(address: str) -> Any:
     try:
         from dask.distributed import Client
@@ -208,7 +229,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
     ipe = _ipe_params(args)
     scene = _load_scene_arg(args.scene)
-    result = simulate(scene, label_only=args.label_only)
+    result = simulate(scene, label_only=args.label_only, **given(args, "engine", "early_exit"))
     out = result.to_dict()
     if ipe is not None:
         from .baselines import ipe_judge
@@ -752,14 +773,17 @@ def build_parser() -> argparse.ArgumentParser:
         default=tower("size_delta"),
         help="NonUni truncation delta (default %(default)s)",
     )
+    _add_engine_flags(g, gen("engine"), gen("early_exit"))
     g.add_argument("--scheduler", default=None, help="Dask scheduler address tcp://HOST:PORT to run on")
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=cmd_generate)
 
-    s = sub.add_parser("simulate", help="label a scene file with Bullet")
+    s = sub.add_parser("simulate", help="label a scene file with a physics engine (Bullet by default)")
     s.add_argument("scene", help="scene JSON file")
     s.add_argument("--json", action="store_true", help="print one JSON object")
-    s.add_argument("--label-only", action="store_true", help="stop as soon as the label is certain")
+    s.add_argument("--label-only", action="store_true", help="stop as soon as a block is beyond tau")
+    sim = functools.partial(Default, "physics", "simulate")
+    _add_engine_flags(s, sim("engine"), sim("early_exit"))
     s.add_argument("--noise", type=float, default=None, help="also judge as the IPE: noise sigma (m)")
     s.add_argument("--samples", type=_positive("--samples"), default=None, help="IPE samples K (default 9)")
     s.set_defaults(func=cmd_simulate)

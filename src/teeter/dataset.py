@@ -41,7 +41,16 @@ from . import __version__, versions
 from .camera import Camera
 from .errors import TeeterError
 from .files import atomic_path, atomic_write, checksum
-from .physics import CHECK_EVERY, PhysicsParams, SimResult, is_fragile, simulate
+from .physics import (
+    CHECK_EVERY,
+    DEFAULT_ENGINE,
+    PhysicsParams,
+    SimResult,
+    check_engine,
+    engine_record,
+    is_fragile,
+    simulate,
+)
 from .rendering import DEFAULT_SIZE, render
 from .samplers import DEFAULT_SAMPLER, PaperParams, SamplerError, TowerParams, get_sampler
 from .scenes import GROUPS, Scene, block_rng, parse_group, scene_from_dict
@@ -71,6 +80,11 @@ class GenerateConfig:
     physics: PhysicsParams = field(default_factory=PhysicsParams)
     sampler: str = DEFAULT_SAMPLER
     camera: Camera = field(default_factory=Camera)
+    engine: str = DEFAULT_ENGINE
+    """The physics engine that labels the towers: bullet (the paper's) or mujoco (docs/physics.md)."""
+    early_exit: bool = False
+    """Stop each simulation once its label is settled: a block beyond tau, or the validated stable
+    rule (docs/physics.md#the-early-exit); the record then holds the state when it stopped."""
 
     def __post_init__(self) -> None:
         sampler = get_sampler(self.sampler)
@@ -157,6 +171,9 @@ def check_physics(physics: PhysicsParams) -> None:
     _check_number("physics.density", physics.density, 0, 100_000, above=True)
     if physics.solver_iterations is not None:
         _check_number("physics.solver_iterations", physics.solver_iterations, 1, 10_000, whole=True)
+    _check_number("physics.stable_window", physics.stable_window, 0, 60, above=True)
+    _check_number("physics.stable_bound", physics.stable_bound, 0, physics.tau, above=True)
+    _check_number("physics.stable_speed", physics.stable_speed, 0, 10, above=True)
 
 
 def check_config(config: GenerateConfig) -> None:
@@ -178,11 +195,14 @@ def check_config(config: GenerateConfig) -> None:
         raise DatasetError(f"`size` must be 16 to 2048 px (got {config.size})")
     _check_number("`seed`", config.seed, 0, MAX_SEED, whole=True)
     _check_number("`nudges`", config.nudges, 0, 100, whole=True)
-    for name in ("balanced", "mask"):
+    for name in ("balanced", "mask", "early_exit"):
         if not isinstance(getattr(config, name), bool):
             raise DatasetError(f"{name} must be True or False (got {getattr(config, name)!r})")
     check_tower(config.tower)
     check_physics(config.physics)
+    if config.engine != "bullet" and config.physics.solver_iterations is not None:
+        raise DatasetError("physics.solver_iterations is a Bullet setting; leave it None for other engines")
+    check_engine(config.engine)
 
 
 @dataclass(frozen=True)
@@ -201,6 +221,8 @@ class SceneTask:
     want_unstable: bool = True
     """Whether the client still had room for each label when it sent the task: a candidate of a
     label whose quota is full is rejected anyway, so it gets neither nudges nor a picture."""
+    engine: str = DEFAULT_ENGINE
+    early_exit: bool = False
 
 
 @dataclass
@@ -232,11 +254,12 @@ def make_scene(task: SceneTask) -> SceneOutcome:
     rng = block_rng(task.seed, group, task.index)
     scene = get_sampler(task.sampler).sample(group, rng, task.tower)
     scene.meta.update({"group": task.group, "index": task.index, "seed": task.seed})
-    sim = simulate(scene, task.physics, label_only=not task.want_unstable)
+    how = {"engine": task.engine, "early_exit": task.early_exit}
+    sim = simulate(scene, task.physics, label_only=not task.want_unstable, **how)
     if not (task.want_stable if sim.stable else task.want_unstable):
         return SceneOutcome(task.group, task.index, scene, sim, b"", None, time.perf_counter() - t0)
     if task.nudges:
-        sim.fragile = is_fragile(scene, sim.stable, rng, task.physics, nudges=task.nudges)
+        sim.fragile = is_fragile(scene, sim.stable, rng, task.physics, nudges=task.nudges, **how)
     pic = render(scene, task.size, camera=task.camera)
     return SceneOutcome(
         task.group,
@@ -714,6 +737,8 @@ def _generate_group(
             config.camera,
             want_stable=not config.balanced or need_s > 0,
             want_unstable=not config.balanced or need_u > 0,
+            engine=config.engine,
+            early_exit=config.early_exit,
         )
 
     tasks = (task(k) for k in _count(len(rows)))
@@ -936,7 +961,10 @@ def write_index(
         "made_by": f"teeter {__version__}",
         "command": command or _command_for(config, out),
         "parameters": json.loads(json.dumps(asdict(config))),
-        "versions": versions("pybullet", "numpy", "pandas", "pyarrow"),
+        "versions": versions(
+            "pybullet", *(["mujoco"] * (config.engine == "mujoco")), "numpy", "pandas", "pyarrow"
+        ),
+        "engine": engine_record(config.engine),
         "counts": counts,
         "base_rate_stable": round(counts["stable"] / counts["scenes"], 4),
         "groups": groups_card,
@@ -956,6 +984,10 @@ def _command_for(config: GenerateConfig, out: str | Path) -> str:
     cam = config.camera
     parts += ["--pitch", f"{cam.pitch:g}", "--yaw", f"{cam.yaw:g}", "--fov", f"{cam.fov:g}"]
     parts += ["--framing", cam.framing] + (["--span", f"{cam.span:g}"] if cam.framing == "metric" else [])
+    if config.engine != DEFAULT_ENGINE:
+        parts += ["--engine", config.engine]
+    if config.early_exit:
+        parts.append("--early-exit")
     if config.mask:
         parts.append("--mask")
     if config.nudges != 1:

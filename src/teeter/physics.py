@@ -1,21 +1,25 @@
-"""Stability labels from Bullet: every scene in a fresh DIRECT client, the same command sequence.
+"""Stability labels from a physics engine: every scene in a fresh world, the same command sequence.
 
 The protocol (docs/physics.md): 2.0 s at 1000 Hz, gravity -9.81 m/s^2, blocks as rigid bodies
-of wood (600 kg/m^3) on a static ground plane, Bullet's default solver settings, friction 0.5
-on every surface (pybullet multiplies the two bodies' values: a Coulomb coefficient of 0.25) and
-restitution 0. A tower is unstable when any block's centre moved more than
-``tau`` between t = 0 and t = T.
+of wood (600 kg/m^3) on a static ground plane, friction 0.5 on every surface (pybullet multiplies
+the two bodies' values: a Coulomb coefficient of 0.25) and restitution 0. A tower is unstable
+when any block's centre moved more than ``tau`` between t = 0 and t = T.
+
+Two engines run it (``engine=``): ``bullet`` (pybullet at its default solver settings, the
+paper's engine and the default; :mod:`teeter._bullet`) and ``mujoco`` (MuJoCo with stiff
+contacts chosen by measured agreement with Bullet; :mod:`teeter._mujoco`, an optional extra).
+This module holds what both share: the parameters, the stepping loop, the early exits and the
+record (:class:`SimResult`).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, field, replace
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
-from ._bullet import pb
 from .errors import TeeterError
 from .scenes import Scene, boxes_overlap
 
@@ -30,11 +34,17 @@ TAU = 0.01
 """Displacement threshold in metres; settling jitter of stable towers stays below ~1 mm
 (docs/physics.md has the measurement)."""
 CHECK_EVERY = 10
-"""Steps between displacement checks (10 ms): Bullet is stepped in chunks of this many."""
+"""Steps between displacement checks (10 ms): the engine is stepped in chunks of this many."""
+ENGINES = ("bullet", "mujoco")
+DEFAULT_ENGINE = "bullet"
 
 
 class SimulationError(TeeterError, ValueError):
-    """A simulation whose state went non-finite (a scene Bullet cannot integrate)."""
+    """A simulation whose state went non-finite (a scene the engine cannot integrate)."""
+
+
+class EngineError(TeeterError, ValueError):
+    """An engine name that is not one of :data:`ENGINES`."""
 
 
 @dataclass(frozen=True)
@@ -46,7 +56,30 @@ class PhysicsParams:
     restitution: float = RESTITUTION
     density: float = DENSITY
     solver_iterations: int | None = None
-    """None keeps Bullet's default (50)."""
+    """None keeps Bullet's default (50); Bullet only."""
+    stable_window: float = 0.5
+    """The early exit's stable rule (docs/physics.md#the-early-exit): a run stops as stable once
+    every block has stayed within ``stable_bound`` (m) of its start and slower than
+    ``stable_speed`` (m/s, any point of the block) for ``stable_window`` seconds in a row."""
+    stable_bound: float = 0.002
+    stable_speed: float = 0.005
+
+
+@dataclass(frozen=True)
+class MujocoSettings:
+    """MuJoCo's contact and solver settings for teeter's towers (docs/physics.md#the-mujoco-engine)."""
+
+    timeconst: float = 0.004
+    """solref time constant (s): stiff contacts; MuJoCo's default 0.02 lets tall towers sway past tau."""
+    dampratio: float = 1.0
+    cone: str = "pyramidal"
+    solver: str = "Newton"
+    iterations: int = 100
+    integrator: str = "Euler"
+    impratio: float = 1.0
+
+
+MUJOCO = MujocoSettings()
 
 
 @dataclass
@@ -78,6 +111,56 @@ class SimResult:
         return d
 
 
+class World(Protocol):
+    """One scene in one engine, stepped CHECK_EVERY steps at a time (:func:`open_world`)."""
+
+    def advance(self) -> None: ...
+    def positions(self) -> np.ndarray: ...
+    def orientations(self) -> np.ndarray: ...
+    def speeds(self) -> np.ndarray: ...
+    def close(self) -> None: ...
+
+
+def check_engine(engine: str) -> None:
+    """EngineError unless ``engine`` is one of :data:`ENGINES`; EngineMissing when it is ``mujoco``
+    and MuJoCo is not installed (both one line, naming what is valid or how to install)."""
+    if engine not in ENGINES:
+        raise EngineError(f"unknown engine {engine!r}; valid engines: {', '.join(ENGINES)}")
+    if engine == "mujoco":
+        from ._mujoco import load
+
+        load()
+
+
+def engine_record(engine: str) -> dict[str, Any]:
+    """The engine's name, version and settings, as a dataset card records them."""
+    check_engine(engine)
+    if engine == "mujoco":
+        from ._mujoco import version
+
+        return {"name": engine, "version": version(), "settings": asdict(MUJOCO)}
+    from importlib.metadata import version as dist_version
+
+    settings = {
+        "bodies": "useMaximalCoordinates=True",
+        "solver": "pybullet defaults",
+        "substeps": CHECK_EVERY,
+    }
+    return {"name": engine, "version": dist_version("pybullet"), "settings": settings}
+
+
+def open_world(engine: str, scene: Scene, params: PhysicsParams = PhysicsParams()) -> World:
+    """``scene`` built in a fresh world of ``engine``, at rest at t = 0."""
+    check_engine(engine)
+    if engine == "mujoco":
+        from ._mujoco import MujocoWorld
+
+        return MujocoWorld(scene, params, CHECK_EVERY, GRAVITY, MUJOCO)
+    from ._bullet import BulletWorld
+
+    return BulletWorld(scene, params, CHECK_EVERY, GRAVITY)
+
+
 def _quat_angle(q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
     dots = np.clip(np.abs(np.sum(q0 * q1, axis=1)), 0.0, 1.0)
     return 2 * np.arccos(dots)
@@ -87,71 +170,44 @@ def simulate(
     scene: Scene,
     params: PhysicsParams = PhysicsParams(),
     *,
+    engine: str = DEFAULT_ENGINE,
     label_only: bool = False,
+    early_exit: bool = False,
 ) -> SimResult:
-    """Simulate ``scene`` in its own Bullet client and return its stability record.
+    """Simulate ``scene`` in its own world of ``engine`` and return its stability record.
 
     ``label_only`` stops as soon as a block has moved beyond tau, which settles the label
     (a block that far out does not return); the full run is the reference for the record.
+    ``early_exit`` does that and also stops a tower that has stood still for
+    ``params.stable_window`` (the validated stable rule, docs/physics.md#the-early-exit); the record
+    then holds the state at the time it stopped (``simulated_time``).
     """
-    cid = pb.connect(pb.DIRECT)
+    world = open_world(engine, scene, params)
     try:
-        return _run(cid, scene, params, label_only)
+        return run_world(world, scene, params, label_only=label_only, early_exit=early_exit)
     finally:
-        pb.disconnect(cid)
+        world.close()
 
 
-def _token_visual(cid: int) -> int:
-    return pb.createVisualShape(pb.GEOM_BOX, halfExtents=[1e-3] * 3, physicsClientId=cid)
-
-
-def _run(cid: int, scene: Scene, params: PhysicsParams, label_only: bool) -> SimResult:
+def run_world(
+    world: World, scene: Scene, params: PhysicsParams, *, label_only: bool = False, early_exit: bool = False
+) -> SimResult:
+    """Step ``world`` (``scene`` built by :func:`open_world` or an engine's own class) to the
+    record; ``label_only`` and ``early_exit`` as in :func:`simulate`."""
+    label_only = label_only or early_exit
     dt = 1.0 / params.hz
-    engine: dict[str, Any] = {"fixedTimeStep": dt * CHECK_EVERY, "numSubSteps": CHECK_EVERY}
-    if params.solver_iterations is not None:
-        engine["numSolverIterations"] = params.solver_iterations
-    pb.setPhysicsEngineParameter(physicsClientId=cid, **engine)
-    pb.setGravity(0, 0, -GRAVITY, physicsClientId=cid)
-    ground = pb.createMultiBody(
-        0,
-        pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=cid),
-        # a token visual, so the in-process TinyRenderer does not build its textured plane mesh
-        # (~5-10 ms per client); visuals play no part in the dynamics (benchmarks/bench_engine.py
-        # checks the final state bit for bit against a plain ground)
-        _token_visual(cid),
-        useMaximalCoordinates=True,
-        physicsClientId=cid,
-    )
-    pb.changeDynamics(
-        ground, -1, lateralFriction=params.friction, restitution=params.restitution, physicsClientId=cid
-    )
-    ids = []
-    for b in scene.blocks:
-        shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=[s / 2 for s in b.size], physicsClientId=cid)
-        body = pb.createMultiBody(
-            params.density * b.volume,
-            shape,
-            basePosition=b.position,
-            baseOrientation=b.orientation,
-            useMaximalCoordinates=True,
-            physicsClientId=cid,
-        )
-        pb.changeDynamics(
-            body, -1, lateralFriction=params.friction, restitution=params.restitution, physicsClientId=cid
-        )
-        ids.append(body)
-
     p0 = np.array([b.position for b in scene.blocks], dtype=float)
     q0 = np.array([b.orientation for b in scene.blocks], dtype=float)
     n_chunks = int(round(params.duration * params.hz / CHECK_EVERY))
-    first: list[float | None] = [None] * len(ids)
-    pos, orn = p0, q0
+    window = max(1, int(round(params.stable_window * params.hz / CHECK_EVERY)))
+    first: list[float | None] = [None] * len(scene.blocks)
+    pos = p0
     early = False
+    calm = 0
     chunk = 0
     for chunk in range(1, n_chunks + 1):
-        pb.stepSimulation(physicsClientId=cid)
-        states = [pb.getBasePositionAndOrientation(i, physicsClientId=cid) for i in ids]
-        pos = np.array([s[0] for s in states])
+        world.advance()
+        pos = world.positions()
         disp = np.linalg.norm(pos - p0, axis=1)
         t = chunk * CHECK_EVERY * dt
         for k in np.nonzero(disp > params.tau)[0]:
@@ -160,7 +216,13 @@ def _run(cid: int, scene: Scene, params: PhysicsParams, label_only: bool) -> Sim
         if label_only and any(f is not None for f in first):
             early = chunk < n_chunks
             break
-    orn = np.array([s[1] for s in states])
+        if early_exit:
+            still = disp.max() <= params.stable_bound and world.speeds().max() <= params.stable_speed
+            calm = calm + 1 if still else 0
+            if calm >= window:
+                early = chunk < n_chunks
+                break
+    orn = world.orientations()
     if not (np.isfinite(pos).all() and np.isfinite(orn).all()):
         raise SimulationError(
             f"the simulation went non-finite by t = {chunk * CHECK_EVERY * dt:g} s; no label"
@@ -208,10 +270,16 @@ def is_fragile(
     *,
     nudges: int = 1,
     amount: float = 0.001,
+    engine: str = DEFAULT_ENGINE,
+    early_exit: bool = False,
 ) -> bool:
     """Whether any of ``nudges`` random ~1 mm nudges of every block flips the label."""
     return any(
-        simulate(nudged(scene, rng, amount), params, label_only=True).stable != stable for _ in range(nudges)
+        simulate(
+            nudged(scene, rng, amount), params, engine=engine, label_only=True, early_exit=early_exit
+        ).stable
+        != stable
+        for _ in range(nudges)
     )
 
 

@@ -1,0 +1,124 @@
+"""MuJoCo's contact settings against Bullet's labels (docs/physics.md#the-mujoco-engine).
+
+Takes a labelled dataset (Bullet labels and analytic margins in its index), picks per group
+``--near`` towers within ``--edge`` mm of the analytic edge (where engines disagree) and
+``--far`` others at random, labels each with MuJoCo under every setting of the sweep (label-only
+runs: the fall exit, no stable exit) and reports agreement with Bullet in each stratum, the
+margins of the towers where they disagree, and MuJoCo's CPU time.
+
+    nice -n 15 python benchmarks/measure_mujoco.py --data /tmp/ps/data --near 10 --far 10 \\
+        --json docs/results/mujoco-settings-cpu.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import asdict, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from teeter import versions
+from teeter._mujoco import MujocoWorld
+from teeter.physics import CHECK_EVERY, GRAVITY, MUJOCO, PhysicsParams, run_world
+from teeter.scenes import scene_from_dict
+
+SWEEP: list[tuple[str, dict[str, Any], int]] = [
+    ("MuJoCo's default soft contacts (timeconst 0.02)", {"timeconst": 0.02}, 1000),
+    ("timeconst 0.01", {"timeconst": 0.01}, 1000),
+    ("timeconst 0.004 (the issue's)", {}, 1000),
+    ("timeconst 0.002", {"timeconst": 0.002}, 1000),
+    ("timeconst 0.004, elliptic cone", {"cone": "elliptic"}, 1000),
+    ("timeconst 0.004, implicitfast", {"integrator": "implicitfast"}, 1000),
+    ("timeconst 0.004, dampratio 0.5", {"dampratio": 0.5}, 1000),
+    ("timeconst 0.004, 2 ms steps", {}, 500),
+]
+
+
+def pick(index: pd.DataFrame, near: int, far: int, edge: float, seed: int) -> pd.DataFrame:
+    """Per group ``near`` towers with |margin| < edge mm and ``far`` others, at random."""
+    rng = np.random.default_rng(seed)
+    parts = []
+    for _, g in index.groupby("group", sort=False):
+        close = g[g["margin"].abs() < edge]
+        rest = g[~(g["margin"].abs() < edge)]
+        parts.append(close.iloc[rng.permutation(len(close))[:near]].assign(stratum="near"))
+        parts.append(rest.iloc[rng.permutation(len(rest))[:far]].assign(stratum="far"))
+    return pd.concat(parts, ignore_index=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--data", type=Path, required=True, help="a dataset folder with Bullet labels")
+    p.add_argument("--near", type=int, default=10, help="near-edge towers per group")
+    p.add_argument("--far", type=int, default=10, help="other towers per group")
+    p.add_argument("--edge", type=float, default=5.0, help="near edge: |margin| below this many mm")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--only", default=None, help="comma-separated sweep rows to run (0-based)")
+    p.add_argument("--json", type=Path, default=None)
+    args = p.parse_args(argv)
+    index = pd.read_parquet(
+        args.data / "index.parquet", columns=["scene_id", "group", "stable", "margin", "scene"]
+    )
+    towers = pick(index, args.near, args.far, args.edge, args.seed)
+    scenes = [scene_from_dict(json.loads(s), check=False) for s in towers["scene"]]
+    rows = []
+    only = {int(k) for k in args.only.split(",")} if args.only else None
+    for k, (name, change, hz) in enumerate(SWEEP):
+        if only is not None and k not in only:
+            continue
+        settings = replace(MUJOCO, **change)
+        params = PhysicsParams(hz=hz)
+        labels, cpu = [], 0.0
+        for scene in scenes:
+            t0 = time.process_time()
+            world = MujocoWorld(scene, params, CHECK_EVERY, GRAVITY, settings)
+            labels.append(run_world(world, scene, params, label_only=True).stable)
+            cpu += time.process_time() - t0
+        agree = np.array(labels) == towers["stable"].to_numpy()
+        row = {
+            "setting": name,
+            "settings": asdict(settings),
+            "hz": hz,
+            "towers": len(scenes),
+            "agree": int(agree.sum()),
+            "agree_near": int(agree[towers["stratum"] == "near"].sum()),
+            "near": int((towers["stratum"] == "near").sum()),
+            "agree_far": int(agree[towers["stratum"] == "far"].sum()),
+            "far": int((towers["stratum"] == "far").sum()),
+            "cpu_ms_per_tower": 1000 * cpu / len(scenes),
+            "disagree": [
+                {"scene_id": s, "bullet_stable": bool(b), "margin_mm": round(float(m), 2)}
+                for s, b, m, ok in zip(towers["scene_id"], towers["stable"], towers["margin"], agree)
+                if not ok
+            ],
+        }
+        rows.append(row)
+        print(json.dumps({k: v for k, v in row.items() if k != "disagree"}), file=sys.stderr)
+    print(
+        "| setting | agree, all | near edge | far from it | CPU ms per tower | disagreements' margins (mm) |"
+    )
+    print("|---|---:|---:|---:|---:|---|")
+    for r in rows:
+        worst = ", ".join(
+            f"{d['margin_mm']:+.1f}" for d in sorted(r["disagree"], key=lambda d: abs(d["margin_mm"]))
+        )
+        print(
+            f"| {r['setting']} | {r['agree']}/{r['towers']} | {r['agree_near']}/{r['near']} | "
+            f"{r['agree_far']}/{r['far']} | {r['cpu_ms_per_tower']:.0f} | {worst} |"
+        )
+    if args.json:
+        out = {"command": " ".join(["python", "benchmarks/measure_mujoco.py", *(argv or sys.argv[1:])])}
+        out |= {"versions": versions("mujoco", "pybullet"), "rows": rows}
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(out, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,104 @@
+"""The MuJoCo engine: the scene Bullet sees, in MuJoCo (an optional extra, ``teeter[mujoco]``).
+
+One free body per block with a box geom of the block's size and mass, a ground plane, the same
+gravity and time step, and the Coulomb coefficient pybullet really applies (it multiplies the two
+bodies' friction values, so the per-body value 0.5 is 0.25 between any two surfaces; MuJoCo
+takes the larger of the two geoms' values, so every geom gets 0.25). The contact settings
+(:class:`teeter.physics.MujocoSettings`) were chosen by measured agreement with Bullet's labels
+(docs/physics.md#the-mujoco-engine).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from .errors import TeeterError
+
+if TYPE_CHECKING:
+    from .physics import MujocoSettings, PhysicsParams
+    from .scenes import Scene
+
+INSTALL = "python3 -m pip install 'mujoco>=3.1' (or teeter's extra: python3 -m pip install -e '.[mujoco]')"
+
+
+class EngineMissing(TeeterError, RuntimeError):
+    """The MuJoCo engine was asked for but MuJoCo is not installed."""
+
+
+def load() -> Any:
+    """The ``mujoco`` module, or EngineMissing naming the command that installs it."""
+    try:
+        import mujoco
+    except ImportError:
+        raise EngineMissing(f"the mujoco engine needs MuJoCo, which is not installed: {INSTALL}") from None
+    return mujoco
+
+
+def version() -> str | None:
+    try:
+        return load().__version__
+    except EngineMissing:
+        return None
+
+
+def _f(x: float) -> str:
+    return repr(float(x))
+
+
+def mjcf(scene: Scene, params: PhysicsParams, settings: MujocoSettings, gravity: float) -> str:
+    """The MJCF model of ``scene``: what MuJoCo is given (exact decimal reprs of every number)."""
+    mu = params.friction**2
+    geom = (
+        f'<geom friction="{_f(mu)} 0 0" condim="3" solref="{_f(settings.timeconst)} '
+        f'{_f(settings.dampratio)}" density="{_f(params.density)}"/>'
+    )
+    option = (
+        f'<option timestep="{_f(1.0 / params.hz)}" gravity="0 0 {_f(-gravity)}" cone="{settings.cone}" '
+        f'solver="{settings.solver}" iterations="{settings.iterations}" '
+        f'integrator="{settings.integrator}" impratio="{_f(settings.impratio)}"/>'
+    )
+    bodies = []
+    for b in scene.blocks:
+        qx, qy, qz, qw = b.orientation
+        half = " ".join(_f(s / 2) for s in b.size)
+        bodies.append(
+            f'<body pos="{" ".join(_f(v) for v in b.position)}" quat="{_f(qw)} {_f(qx)} {_f(qy)} {_f(qz)}">'
+            f'<freejoint/><geom type="box" size="{half}"/></body>'
+        )
+    return (
+        f'<mujoco><compiler angle="radian"/>{option}<default>{geom}</default><worldbody>'
+        f'<geom type="plane" size="0 0 1"/>{"".join(bodies)}</worldbody></mujoco>'
+    )
+
+
+class MujocoWorld:
+    """``scene`` in MuJoCo, stepped ``chunk`` steps of 1/hz at a time (see :func:`mjcf`)."""
+
+    def __init__(
+        self, scene: Scene, params: PhysicsParams, chunk: int, gravity: float, settings: MujocoSettings
+    ) -> None:
+        mj = self.mj = load()
+        self.model = mj.MjModel.from_xml_string(mjcf(scene, params, settings, gravity))
+        self.data = mj.MjData(self.model)
+        self.chunk, self.n = chunk, len(scene.blocks)
+        self.radius = np.array([np.linalg.norm(b.size) / 2 for b in scene.blocks])
+
+    def advance(self) -> None:
+        self.mj.mj_step(self.model, self.data, nstep=self.chunk)
+
+    def positions(self) -> np.ndarray:
+        return self.data.qpos.reshape(self.n, 7)[:, :3].copy()
+
+    def orientations(self) -> np.ndarray:
+        """Unit quaternions [qx, qy, qz, qw] (MuJoCo keeps w first), one row per block."""
+        return self.data.qpos.reshape(self.n, 7)[:, [4, 5, 6, 3]].copy()
+
+    def speeds(self) -> np.ndarray:
+        """Per block, |v| + |omega| r (r: half its diagonal): a bound on the speed of any of its points."""
+        vel = self.data.qvel.reshape(self.n, 6)
+        return np.linalg.norm(vel[:, :3], axis=1) + np.linalg.norm(vel[:, 3:], axis=1) * self.radius
+
+    def close(self) -> None:
+        pass
