@@ -37,6 +37,12 @@ SWEEP: list[tuple[str, dict[str, Any], int]] = [
     ("timeconst 0.004, implicitfast", {"integrator": "implicitfast"}, 1000),
     ("timeconst 0.004, dampratio 0.5", {"dampratio": 0.5}, 1000),
     ("timeconst 0.004, 2 ms steps", {}, 500),
+    ("timeconst 0.03", {"timeconst": 0.03}, 1000),
+    ("timeconst 0.05", {"timeconst": 0.05}, 1000),
+    ("timeconst 0.02, noslip 10", {"timeconst": 0.02, "noslip_iterations": 10}, 1000),
+    ("timeconst 0.01, noslip 10", {"timeconst": 0.01, "noslip_iterations": 10}, 1000),
+    ("timeconst 0.004, noslip 10", {"noslip_iterations": 10}, 1000),
+    ("timeconst 0.02, impratio 10", {"timeconst": 0.02, "impratio": 10.0}, 1000),
 ]
 
 
@@ -52,9 +58,41 @@ def pick(index: pd.DataFrame, near: int, far: int, edge: float, seed: int) -> pd
     return pd.concat(parts, ignore_index=True)
 
 
+def fresh(sampler: str, per_group: int, seed: int) -> pd.DataFrame:
+    """``per_group`` candidates of every group as generate samples them, labelled by Bullet."""
+    from teeter.dataset import margin_mm
+    from teeter.physics import simulate
+    from teeter.samplers import get_sampler
+    from teeter.scenes import GROUPS, block_rng
+
+    rows = []
+    s = get_sampler(sampler)
+    for g in GROUPS:
+        for k in range(per_group):
+            scene = s.sample(g, block_rng(seed, g, k), s.params())
+            margin = margin_mm(scene)
+            rows.append(
+                {
+                    "scene_id": f"{g.name}-{k:06d}",
+                    "group": g.name,
+                    "stable": simulate(scene, label_only=True).stable,
+                    "margin": margin if margin is not None else float("-inf"),
+                    "scene": scene.to_json(),
+                    "stratum": "near" if margin is not None and abs(margin) < 5 else "far",
+                }
+            )
+    return pd.DataFrame(rows)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--data", type=Path, required=True, help="a dataset folder with Bullet labels")
+    p.add_argument("--data", type=Path, default=None, help="a dataset folder with Bullet labels")
+    p.add_argument(
+        "--sampler",
+        default=None,
+        help="instead of --data: fresh candidates of this sampler, labelled here by Bullet",
+    )
+    p.add_argument("--per-group", type=int, default=8, help="fresh candidates per group (with --sampler)")
     p.add_argument("--near", type=int, default=10, help="near-edge towers per group")
     p.add_argument("--far", type=int, default=10, help="other towers per group")
     p.add_argument("--edge", type=float, default=5.0, help="near edge: |margin| below this many mm")
@@ -62,10 +100,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--only", default=None, help="comma-separated sweep rows to run (0-based)")
     p.add_argument("--json", type=Path, default=None)
     args = p.parse_args(argv)
-    index = pd.read_parquet(
-        args.data / "index.parquet", columns=["scene_id", "group", "stable", "margin", "scene"]
-    )
-    towers = pick(index, args.near, args.far, args.edge, args.seed)
+    if args.data is not None:
+        index = pd.read_parquet(
+            args.data / "index.parquet", columns=["scene_id", "group", "stable", "margin", "scene"]
+        )
+        towers = pick(index, args.near, args.far, args.edge, args.seed)
+    else:
+        towers = fresh(args.sampler, args.per_group, args.seed + 1)
     scenes = [scene_from_dict(json.loads(s), check=False) for s in towers["scene"]]
     rows = []
     only = {int(k) for k in args.only.split(",")} if args.only else None

@@ -1,4 +1,4 @@
-"""The MuJoCo engine: the scene Bullet sees, in MuJoCo (an optional extra, ``teeter[mujoco]``).
+"""The MuJoCo engine: the scene Bullet sees, in MuJoCo (an optional extra, see :data:`INSTALL`).
 
 One free body per block with a box geom of the block's size and mass, a ground plane, the same
 gravity and time step, and the Coulomb coefficient pybullet really applies (it multiplies the two
@@ -57,7 +57,8 @@ def mjcf(scene: Scene, params: PhysicsParams, settings: MujocoSettings, gravity:
     option = (
         f'<option timestep="{_f(1.0 / params.hz)}" gravity="0 0 {_f(-gravity)}" cone="{settings.cone}" '
         f'solver="{settings.solver}" iterations="{settings.iterations}" '
-        f'integrator="{settings.integrator}" impratio="{_f(settings.impratio)}"/>'
+        f'integrator="{settings.integrator}" impratio="{_f(settings.impratio)}" '
+        f'noslip_iterations="{settings.noslip_iterations}"/>'
     )
     bodies = []
     for b in scene.blocks:

@@ -77,6 +77,8 @@ class MujocoSettings:
     iterations: int = 100
     integrator: str = "Euler"
     impratio: float = 1.0
+    noslip_iterations: int = 0
+    """MuJoCo's post-solve friction pass: removes the slow creep of its soft friction."""
 
 
 MUJOCO = MujocoSettings()

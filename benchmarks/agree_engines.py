@@ -1,0 +1,183 @@
+"""A dataset's Bullet labels against another engine's, tower by tower (issue 16).
+
+Labels every tower of ``--data`` (or a random ``--limit`` of them, in a fixed random order so
+that any prefix is a uniform sample) with ``--engine`` (default mujoco), and reports agreement
+with the stored Bullet labels per group and per |analytic margin| bin, every disagreement with
+its margin, and the CPU time. Each run is stepped with the fall exit (a block beyond tau) and
+the early exit's stable rule is watched as it runs: the label the ``--early-exit`` run gives
+(stable at the moment the rule fires, else the run's label) and the CPU time it would have
+taken, up to that moment, are recorded too, and a tower that the rule stops but that falls later
+is counted. One line per tower goes to ``--out`` (JSON lines, appended, so a killed run resumes).
+
+    nice -n 15 python benchmarks/agree_engines.py --data /tmp/ps/data --out /tmp/agree.jsonl \\
+        --json docs/results/agreement-mujoco-paper-size-cpu.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from teeter import versions
+from teeter.physics import CHECK_EVERY, DURATION, HZ, MUJOCO, PhysicsParams, engine_record, open_world
+from teeter.scenes import scene_from_dict
+
+BINS = (0, 1, 2, 5, 10, 20, float("inf"))
+
+
+def label(engine: str, scene_json: str, params: PhysicsParams) -> dict[str, Any]:
+    """The fall-exit label, the early-exit label and the CPU time of each."""
+    scene = scene_from_dict(json.loads(scene_json), check=False)
+    t0 = time.process_time()
+    world = open_world(engine, scene, params)
+    p0 = np.array([b.position for b in scene.blocks])
+    window = int(round(params.stable_window * params.hz / CHECK_EVERY))
+    calm, fired, cpu_early, fell_at = 0, None, None, None
+    try:
+        for chunk in range(1, int(round(DURATION * HZ / CHECK_EVERY)) + 1):
+            world.advance()
+            disp = np.linalg.norm(world.positions() - p0, axis=1)
+            if (disp > params.tau).any():
+                fell_at = round(chunk * CHECK_EVERY / HZ, 3)
+                break
+            if fired is None:
+                still = disp.max() <= params.stable_bound and world.speeds().max() <= params.stable_speed
+                calm = calm + 1 if still else 0
+                if calm >= window:
+                    fired, cpu_early = round(chunk * CHECK_EVERY / HZ, 3), time.process_time() - t0
+    finally:
+        world.close()
+    cpu = time.process_time() - t0
+    return {
+        "stable": fell_at is None,
+        "fell_at": fell_at,
+        "stable_exit_at": fired,
+        "early_stable": fired is not None or fell_at is None,
+        "fell_after_stable_exit": fired is not None and fell_at is not None,
+        "cpu": round(cpu, 5),
+        "cpu_early": round(cpu_early if cpu_early is not None else cpu, 5),
+    }
+
+
+def summarise(done: pd.DataFrame, index: pd.DataFrame) -> dict[str, Any]:
+    d = done.merge(index[["scene_id", "group", "stable", "margin"]], on="scene_id", suffixes=("", "_bullet"))
+    d["agree"] = d["stable"] == d["stable_bullet"]
+    d["agree_early"] = d["early_stable"] == d["stable_bullet"]
+    d["bin"] = pd.cut(d["margin"].abs(), BINS, right=False).astype(str)
+    out: dict[str, Any] = {
+        "towers": len(d),
+        "agree": int(d["agree"].sum()),
+        "agree_early_exit": int(d["agree_early"].sum()),
+        "fell_after_stable_exit": int(d["fell_after_stable_exit"].sum()),
+        "cpu_seconds": round(float(d["cpu"].sum()), 1),
+        "cpu_seconds_early_exit": round(float(d["cpu_early"].sum()), 1),
+    }
+    for key in ("group", "bin"):
+        out[f"by_{key}"] = [
+            {
+                key: k,
+                "towers": len(g),
+                "bullet_stable": int(g["stable_bullet"].sum()),
+                "agree": int(g["agree"].sum()),
+                "agree_early_exit": int(g["agree_early"].sum()),
+                "cpu_ms_early_exit": round(1000 * float(g["cpu_early"].mean()), 1),
+            }
+            for k, g in d.groupby(key, sort=key == "group")
+        ]
+    bad = d[~d["agree"] | ~d["agree_early"]].sort_values("margin")
+    out["disagreements"] = [
+        {
+            "scene_id": r.scene_id,
+            "margin_mm": round(float(r.margin), 2),
+            "bullet_stable": bool(r.stable_bullet),
+            "engine_stable": bool(r.stable),
+            "early_exit_stable": bool(r.early_stable),
+            "fell_at": r.fell_at,
+        }
+        for r in bad.itertuples()
+    ]
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--data", type=Path, required=True, help="dataset folder with Bullet labels")
+    p.add_argument("--engine", default="mujoco")
+    p.add_argument(
+        "--limit", type=int, default=0, help="only this many towers, a uniform random sample (0: all)"
+    )
+    p.add_argument("--out", type=Path, required=True, help="JSON lines, one per tower (appended: resumes)")
+    p.add_argument("--json", type=Path, default=None, help="the summary")
+    p.add_argument("--report-only", action="store_true", help="summarise --out without labelling more")
+    args = p.parse_args(argv)
+    index = pd.read_parquet(
+        args.data / "index.parquet", columns=["scene_id", "group", "stable", "margin", "scene"]
+    )
+    order = index.iloc[np.random.default_rng(0).permutation(len(index))]
+    if args.limit:
+        order = order.head(args.limit)
+    seen = set()
+    if args.out.exists():
+        seen = {
+            json.loads(line)["scene_id"] for line in args.out.read_text().splitlines() if line.endswith("}")
+        }
+    params = PhysicsParams()
+    if not args.report_only:
+        with args.out.open("a") as f:
+            for r in order.itertuples():
+                if r.scene_id in seen:
+                    continue
+                f.write(json.dumps({"scene_id": r.scene_id, **label(args.engine, r.scene, params)}) + "\n")
+                f.flush()
+    done = pd.DataFrame(
+        [json.loads(line) for line in args.out.read_text().splitlines() if line.endswith("}")]
+    )
+    done = done[done["scene_id"].isin(set(order["scene_id"]))]
+    out = {
+        "command": " ".join(["python", "benchmarks/agree_engines.py", *(argv or sys.argv[1:])]),
+        "data": str(args.data),
+        "engine": engine_record(args.engine),
+        "stable_rule": {k: getattr(params, k) for k in ("stable_window", "stable_bound", "stable_speed")},
+        "versions": versions("pybullet", "mujoco"),
+        **summarise(done, index),
+    }
+    if args.engine == "mujoco":
+        out["engine"]["settings"] = MUJOCO.__dict__ | out["engine"]["settings"]
+    print(
+        f"{out['towers']} towers: {out['agree']} agree ({100 * out['agree'] / out['towers']:.2f}%), with the "
+        f"early exit {out['agree_early_exit']}; {out['fell_after_stable_exit']} fell after the stable "
+        "rule fired; "
+        f"{out['cpu_seconds']:.0f} CPU-s ({out['cpu_seconds_early_exit']:.0f} with the early exit)\n"
+    )
+    for key in ("group", "bin"):
+        print(f"| {key} | towers | Bullet stable | agree | with early exit | ms per tower, early exit |")
+        print("|---|---:|---:|---:|---:|---:|")
+        for r in out[f"by_{key}"]:
+            print(
+                f"| {r[key]} | {r['towers']} | {r['bullet_stable']} | {r['agree']} | {r['agree_early_exit']} "
+                f"| {r['cpu_ms_early_exit']} |"
+            )
+        print()
+    print("| scene | margin (mm) | Bullet | engine | early exit | fell at (s) |\n|---|---:|---|---|---|---:|")
+    for r in out["disagreements"]:
+        word = {True: "stands", False: "falls"}
+        print(
+            f"| {r['scene_id']} | {r['margin_mm']:+.2f} | {word[r['bullet_stable']]} "
+            f"| {word[r['engine_stable']]} | {word[r['early_exit_stable']]} "
+            f"| {r['fell_at'] if r['fell_at'] is not None else '-'} |"
+        )
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(out, indent=1, default=str) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
