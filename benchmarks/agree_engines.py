@@ -26,7 +26,15 @@ import numpy as np
 import pandas as pd
 
 from teeter import versions
-from teeter.physics import CHECK_EVERY, DURATION, HZ, MUJOCO, PhysicsParams, engine_record, open_world
+from teeter.physics import (
+    CHECK_EVERY,
+    DURATION,
+    HZ,
+    PhysicsParams,
+    engine_record,
+    open_world,
+    stable_window,
+)
 from teeter.scenes import scene_from_dict
 
 BINS = (0, 1, 2, 5, 10, 20, float("inf"))
@@ -38,7 +46,7 @@ def label(engine: str, scene_json: str, params: PhysicsParams) -> dict[str, Any]
     t0 = time.process_time()
     world = open_world(engine, scene, params)
     p0 = np.array([b.position for b in scene.blocks])
-    window = int(round(params.stable_window * params.hz / CHECK_EVERY))
+    window = int(round(stable_window(params, engine) * params.hz / CHECK_EVERY))
     calm, fired, cpu_early, fell_at = 0, None, None, None
     try:
         for chunk in range(1, int(round(DURATION * HZ / CHECK_EVERY)) + 1):
@@ -144,12 +152,14 @@ def main(argv: list[str] | None = None) -> int:
         "command": " ".join(["python", "benchmarks/agree_engines.py", *(argv or sys.argv[1:])]),
         "data": str(args.data),
         "engine": engine_record(args.engine),
-        "stable_rule": {k: getattr(params, k) for k in ("stable_window", "stable_bound", "stable_speed")},
+        "stable_rule": {
+            "window": stable_window(params, args.engine),
+            "bound": params.stable_bound,
+            "speed": params.stable_speed,
+        },
         "versions": versions("pybullet", "mujoco"),
         **summarise(done, index),
     }
-    if args.engine == "mujoco":
-        out["engine"]["settings"] = MUJOCO.__dict__ | out["engine"]["settings"]
     print(
         f"{out['towers']} towers: {out['agree']} agree ({100 * out['agree'] / out['towers']:.2f}%), with the "
         f"early exit {out['agree_early_exit']}; {out['fell_after_stable_exit']} fell after the stable "

@@ -29,19 +29,19 @@ from teeter.physics import CHECK_EVERY, GRAVITY, MUJOCO, PhysicsParams, run_worl
 from teeter.scenes import scene_from_dict
 
 SWEEP: list[tuple[str, dict[str, Any], int]] = [
-    ("MuJoCo's default soft contacts (timeconst 0.02)", {"timeconst": 0.02}, 1000),
+    ("timeconst 0.02: MuJoCo's default, teeter's", {"timeconst": 0.02}, 1000),
     ("timeconst 0.01", {"timeconst": 0.01}, 1000),
-    ("timeconst 0.004 (the issue's)", {}, 1000),
+    ("timeconst 0.004 (the issue's)", {"timeconst": 0.004}, 1000),
     ("timeconst 0.002", {"timeconst": 0.002}, 1000),
-    ("timeconst 0.004, elliptic cone", {"cone": "elliptic"}, 1000),
-    ("timeconst 0.004, implicitfast", {"integrator": "implicitfast"}, 1000),
-    ("timeconst 0.004, dampratio 0.5", {"dampratio": 0.5}, 1000),
-    ("timeconst 0.004, 2 ms steps", {}, 500),
+    ("timeconst 0.004, elliptic cone", {"timeconst": 0.004, "cone": "elliptic"}, 1000),
+    ("timeconst 0.004, implicitfast", {"timeconst": 0.004, "integrator": "implicitfast"}, 1000),
+    ("timeconst 0.004, dampratio 0.5", {"timeconst": 0.004, "dampratio": 0.5}, 1000),
+    ("timeconst 0.004, 2 ms steps", {"timeconst": 0.004}, 500),
     ("timeconst 0.03", {"timeconst": 0.03}, 1000),
     ("timeconst 0.05", {"timeconst": 0.05}, 1000),
     ("timeconst 0.02, noslip 10", {"timeconst": 0.02, "noslip_iterations": 10}, 1000),
     ("timeconst 0.01, noslip 10", {"timeconst": 0.01, "noslip_iterations": 10}, 1000),
-    ("timeconst 0.004, noslip 10", {"noslip_iterations": 10}, 1000),
+    ("timeconst 0.004, noslip 10", {"timeconst": 0.004, "noslip_iterations": 10}, 1000),
     ("timeconst 0.02, impratio 10", {"timeconst": 0.02, "impratio": 10.0}, 1000),
 ]
 
@@ -119,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
         for scene in scenes:
             t0 = time.process_time()
             world = MujocoWorld(scene, params, CHECK_EVERY, GRAVITY, settings)
-            labels.append(run_world(world, scene, params, label_only=True).stable)
+            labels.append(run_world(world, scene, params, engine="mujoco", label_only=True).stable)
             cpu += time.process_time() - t0
         agree = np.array(labels) == towers["stable"].to_numpy()
         row = {

@@ -171,7 +171,8 @@ def check_physics(physics: PhysicsParams) -> None:
     _check_number("physics.density", physics.density, 0, 100_000, above=True)
     if physics.solver_iterations is not None:
         _check_number("physics.solver_iterations", physics.solver_iterations, 1, 10_000, whole=True)
-    _check_number("physics.stable_window", physics.stable_window, 0, 60, above=True)
+    if physics.stable_window is not None:
+        _check_number("physics.stable_window", physics.stable_window, 0, 60, above=True)
     _check_number("physics.stable_bound", physics.stable_bound, 0, physics.tau, above=True)
     _check_number("physics.stable_speed", physics.stable_speed, 0, 10, above=True)
 
@@ -643,7 +644,8 @@ def generate(
             executor = _Inline()
         else:
             executor = own_pool = ProcessPoolExecutor(workers, initializer=_end_with, initargs=(os.getpid(),))
-    window = max(4, 4 * workers)
+    # tasks in flight keep a pool busy; run inline, each would be computed and maybe thrown away
+    window = 1 if isinstance(executor, _Inline) else max(4, 4 * workers)
     started = time.time()
     try:
         ledger = {g: local / "work" / f"{g}.jsonl" for g in full.groups}

@@ -57,20 +57,27 @@ class PhysicsParams:
     density: float = DENSITY
     solver_iterations: int | None = None
     """None keeps Bullet's default (50); Bullet only."""
-    stable_window: float = 0.5
+    stable_window: float | None = None
     """The early exit's stable rule (docs/physics.md#the-early-exit): a run stops as stable once
     every block has stayed within ``stable_bound`` (m) of its start and slower than
-    ``stable_speed`` (m/s, any point of the block) for ``stable_window`` seconds in a row."""
-    stable_bound: float = 0.002
-    stable_speed: float = 0.005
+    ``stable_speed`` (m/s, any point of the block) for ``stable_window`` seconds in a row; None
+    takes the engine's validated window (:data:`STABLE_WINDOW`)."""
+    stable_bound: float = 0.005
+    stable_speed: float = 0.002
+
+
+STABLE_WINDOW = {"bullet": 1.0, "mujoco": 0.5}
+"""Seconds each engine's towers must stay still before the early exit calls them stable: in the
+sweep no falling tower stayed still for longer than 0.63 s (Bullet) and 0.29 s (MuJoCo) before it fell."""
 
 
 @dataclass(frozen=True)
 class MujocoSettings:
     """MuJoCo's contact and solver settings for teeter's towers (docs/physics.md#the-mujoco-engine)."""
 
-    timeconst: float = 0.004
-    """solref time constant (s): stiff contacts; MuJoCo's default 0.02 lets tall towers sway past tau."""
+    timeconst: float = 0.02
+    """solref time constant (s), MuJoCo's default: it agreed with Bullet as well as or better than
+    the stiffer 0.01, 0.004 and 0.002 in the sweep (docs/physics.md#the-mujoco-engine)."""
     dampratio: float = 1.0
     cone: str = "pyramidal"
     solver: str = "Newton"
@@ -140,7 +147,12 @@ def engine_record(engine: str) -> dict[str, Any]:
     if engine == "mujoco":
         from ._mujoco import version
 
-        return {"name": engine, "version": version(), "settings": asdict(MUJOCO)}
+        return {
+            "name": engine,
+            "version": version(),
+            "settings": asdict(MUJOCO),
+            "stable_window": STABLE_WINDOW[engine],
+        }
     from importlib.metadata import version as dist_version
 
     settings = {
@@ -148,7 +160,12 @@ def engine_record(engine: str) -> dict[str, Any]:
         "solver": "pybullet defaults",
         "substeps": CHECK_EVERY,
     }
-    return {"name": engine, "version": dist_version("pybullet"), "settings": settings}
+    return {
+        "name": engine,
+        "version": dist_version("pybullet"),
+        "settings": settings,
+        "stable_window": STABLE_WINDOW[engine],
+    }
 
 
 def open_world(engine: str, scene: Scene, params: PhysicsParams = PhysicsParams()) -> World:
@@ -186,13 +203,24 @@ def simulate(
     """
     world = open_world(engine, scene, params)
     try:
-        return run_world(world, scene, params, label_only=label_only, early_exit=early_exit)
+        return run_world(world, scene, params, engine=engine, label_only=label_only, early_exit=early_exit)
     finally:
         world.close()
 
 
+def stable_window(params: PhysicsParams, engine: str) -> float:
+    """The early exit's window in seconds: ``params.stable_window``, or the engine's validated one."""
+    return STABLE_WINDOW[engine] if params.stable_window is None else params.stable_window
+
+
 def run_world(
-    world: World, scene: Scene, params: PhysicsParams, *, label_only: bool = False, early_exit: bool = False
+    world: World,
+    scene: Scene,
+    params: PhysicsParams,
+    *,
+    engine: str = DEFAULT_ENGINE,
+    label_only: bool = False,
+    early_exit: bool = False,
 ) -> SimResult:
     """Step ``world`` (``scene`` built by :func:`open_world` or an engine's own class) to the
     record; ``label_only`` and ``early_exit`` as in :func:`simulate`."""
@@ -201,7 +229,7 @@ def run_world(
     p0 = np.array([b.position for b in scene.blocks], dtype=float)
     q0 = np.array([b.orientation for b in scene.blocks], dtype=float)
     n_chunks = int(round(params.duration * params.hz / CHECK_EVERY))
-    window = max(1, int(round(params.stable_window * params.hz / CHECK_EVERY)))
+    window = max(1, int(round(stable_window(params, engine) * params.hz / CHECK_EVERY)))
     first: list[float | None] = [None] * len(scene.blocks)
     pos = p0
     early = False
