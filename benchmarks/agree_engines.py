@@ -78,7 +78,7 @@ def summarise(done: pd.DataFrame, index: pd.DataFrame) -> dict[str, Any]:
     d = done.merge(index[["scene_id", "group", "stable", "margin"]], on="scene_id", suffixes=("", "_bullet"))
     d["agree"] = d["stable"] == d["stable_bullet"]
     d["agree_early"] = d["early_stable"] == d["stable_bullet"]
-    d["bin"] = pd.cut(d["margin"].abs(), BINS, right=False).astype(str)
+    d["bin"] = pd.cut(d["margin"].abs(), BINS, right=False)
     out: dict[str, Any] = {
         "towers": len(d),
         "agree": int(d["agree"].sum()),
@@ -90,14 +90,14 @@ def summarise(done: pd.DataFrame, index: pd.DataFrame) -> dict[str, Any]:
     for key in ("group", "bin"):
         out[f"by_{key}"] = [
             {
-                key: k,
+                key: str(k),
                 "towers": len(g),
                 "bullet_stable": int(g["stable_bullet"].sum()),
                 "agree": int(g["agree"].sum()),
                 "agree_early_exit": int(g["agree_early"].sum()),
                 "cpu_ms_early_exit": round(1000 * float(g["cpu_early"].mean()), 1),
             }
-            for k, g in d.groupby(key, sort=key == "group")
+            for k, g in d.groupby(key, sort=True, observed=True)
         ]
     bad = d[~d["agree"] | ~d["agree_early"]].sort_values("margin")
     out["disagreements"] = [
@@ -107,7 +107,7 @@ def summarise(done: pd.DataFrame, index: pd.DataFrame) -> dict[str, Any]:
             "bullet_stable": bool(r.stable_bullet),
             "engine_stable": bool(r.stable),
             "early_exit_stable": bool(r.early_stable),
-            "fell_at": r.fell_at,
+            "fell_at": None if pd.isna(r.fell_at) else float(r.fell_at),
         }
         for r in bad.itertuples()
     ]
