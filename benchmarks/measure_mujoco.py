@@ -96,6 +96,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--near", type=int, default=10, help="near-edge towers per group")
     p.add_argument("--far", type=int, default=10, help="other towers per group")
     p.add_argument("--edge", type=float, default=5.0, help="near edge: |margin| below this many mm")
+    p.add_argument(
+        "--also",
+        type=Path,
+        default=None,
+        help="agree_engines.py summary JSON: add its disagreements (stratum 'disagreed')",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--only", default=None, help="comma-separated sweep rows to run (0-based)")
     p.add_argument("--json", type=Path, default=None)
@@ -105,6 +111,10 @@ def main(argv: list[str] | None = None) -> int:
             args.data / "index.parquet", columns=["scene_id", "group", "stable", "margin", "scene"]
         )
         towers = pick(index, args.near, args.far, args.edge, args.seed)
+        if args.also is not None:
+            ids = {d["scene_id"] for d in json.loads(args.also.read_text())["disagreements"]}
+            extra = index[index["scene_id"].isin(ids - set(towers["scene_id"]))].assign(stratum="disagreed")
+            towers = pd.concat([towers, extra], ignore_index=True)
     else:
         towers = fresh(args.sampler, args.per_group, args.seed + 1)
     scenes = [scene_from_dict(json.loads(s), check=False) for s in towers["scene"]]
@@ -132,6 +142,8 @@ def main(argv: list[str] | None = None) -> int:
             "near": int((towers["stratum"] == "near").sum()),
             "agree_far": int(agree[towers["stratum"] == "far"].sum()),
             "far": int((towers["stratum"] == "far").sum()),
+            "agree_disagreed": int(agree[towers["stratum"] == "disagreed"].sum()),
+            "disagreed": int((towers["stratum"] == "disagreed").sum()),
             "cpu_ms_per_tower": 1000 * cpu / len(scenes),
             "disagree": [
                 {"scene_id": s, "bullet_stable": bool(b), "margin_mm": round(float(m), 2)}
