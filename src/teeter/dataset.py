@@ -42,7 +42,17 @@ from . import __version__, versions
 from .camera import Camera
 from .errors import TeeterError
 from .files import atomic_path, atomic_write, checksum
-from .physics import CHECK_EVERY, PhysicsParams, SimResult, first_moved, is_fragile, simulate
+from .physics import (
+    CHECK_EVERY,
+    DEFAULT_ENGINE,
+    PhysicsParams,
+    SimResult,
+    check_engine,
+    engine_record,
+    first_moved,
+    is_fragile,
+    simulate,
+)
 from .randomize import Randomize, RandomizeError, draw
 from .rendering import DEFAULT_SIZE, render
 from .samplers import (
@@ -97,6 +107,11 @@ class GenerateConfig:
     randomize: Randomize | None = None
     """Domain randomization (teeter.randomize); None takes the sampler's default: none for the
     paper's groups, so their pictures stay as the paper drew them, all factors for the cubes."""
+    engine: str = DEFAULT_ENGINE
+    """The physics engine that labels the towers: bullet (the paper's) or mujoco (docs/physics.md)."""
+    early_exit: bool = False
+    """Stop each simulation once its label is settled: a block beyond tau, or the validated stable
+    rule (docs/physics.md#the-early-exit); the record then holds the state when it stopped."""
 
     def __post_init__(self) -> None:
         if self.sampler is None:
@@ -200,6 +215,10 @@ def check_physics(physics: PhysicsParams) -> None:
     _check_number("physics.density", physics.density, 0, 100_000, above=True)
     if physics.solver_iterations is not None:
         _check_number("physics.solver_iterations", physics.solver_iterations, 1, 10_000, whole=True)
+    if physics.stable_window is not None:
+        _check_number("physics.stable_window", physics.stable_window, 0, 60, above=True)
+    _check_number("physics.stable_bound", physics.stable_bound, 0, physics.tau, above=True)
+    _check_number("physics.stable_speed", physics.stable_speed, 0, 10, above=True)
 
 
 def check_config(config: GenerateConfig) -> None:
@@ -235,11 +254,16 @@ def check_config(config: GenerateConfig) -> None:
         raise DatasetError(f"`size` must be 16 to 2048 px (got {config.size})")
     _check_number("`seed`", config.seed, 0, MAX_SEED, whole=True)
     _check_number("`nudges`", config.nudges, 0, 100, whole=True)
-    for name in ("balanced", "mask"):
+    for name in ("balanced", "mask", "early_exit"):
         if not isinstance(getattr(config, name), bool):
             raise DatasetError(f"{name} must be True or False (got {getattr(config, name)!r})")
     check_tower(config.tower)
     check_physics(config.physics)
+    check_engine(config.engine)
+    if config.engine != "bullet" and config.physics.solver_iterations is not None:
+        raise DatasetError("physics.solver_iterations is a Bullet setting; leave it None for other engines")
+    if config.engine == "mujoco" and config.physics.restitution != 0:
+        raise DatasetError("physics.restitution must be 0 for the mujoco engine (its contacts do not bounce)")
 
 
 @dataclass(frozen=True)
@@ -259,6 +283,8 @@ class SceneTask:
     want_unstable: bool = True
     """Whether the client still had room for each label when it sent the task: a candidate of a
     label whose quota is full is rejected anyway, so it gets neither nudges nor a picture."""
+    engine: str = DEFAULT_ENGINE
+    early_exit: bool = False
 
 
 @dataclass
@@ -294,11 +320,12 @@ def make_scene(task: SceneTask) -> SceneOutcome:
     if task.randomize.on or group.family != "paper":
         look = draw(task.randomize, look_rng(task.seed, group, task.index))
         scene = with_look(scene, look, task.camera, "cloth" if group.family == "cubes" else "wood")
-    sim = simulate(scene, task.physics, label_only=not task.want_unstable)
+    how = {"engine": task.engine, "early_exit": task.early_exit}
+    sim = simulate(scene, task.physics, label_only=not task.want_unstable, **how)
     if not (task.want_stable if sim.stable else task.want_unstable):
         return SceneOutcome(task.group, task.index, scene, sim, b"", None, time.perf_counter() - t0)
     if task.nudges:
-        sim.fragile = is_fragile(scene, sim.stable, rng, task.physics, nudges=task.nudges)
+        sim.fragile = is_fragile(scene, sim.stable, rng, task.physics, nudges=task.nudges, **how)
     pic = render(scene, task.size, camera=task.camera)
     return SceneOutcome(
         task.group,
@@ -705,7 +732,8 @@ def generate(
             executor = _Inline()
         else:
             executor = own_pool = ProcessPoolExecutor(workers, initializer=_end_with, initargs=(os.getpid(),))
-    window = max(4, 4 * workers)
+    # tasks in flight keep a pool busy; run inline, each would be computed and maybe thrown away
+    window = 1 if isinstance(executor, _Inline) else max(4, 4 * workers)
     started = time.time()
     try:
         ledger = {g: local / "work" / f"{g}.jsonl" for g in full.groups}
@@ -800,6 +828,8 @@ def _generate_group(
             config.randomize,
             want_stable=not config.balanced or need_s > 0,
             want_unstable=not config.balanced or need_u > 0,
+            engine=config.engine,
+            early_exit=config.early_exit,
         )
 
     tasks = (task(k) for k in _count(len(rows)))
@@ -1042,7 +1072,10 @@ def write_index(
         "made_by": f"teeter {__version__}",
         "command": command or _command_for(config, out),
         "parameters": json.loads(json.dumps(asdict(config))),
-        "versions": versions("pybullet", "numpy", "pandas", "pyarrow"),
+        "versions": versions(
+            "pybullet", *(["mujoco"] * (config.engine == "mujoco")), "numpy", "pandas", "pyarrow"
+        ),
+        "engine": engine_record(config.engine),
         "counts": counts,
         "base_rate_stable": round(counts["stable"] / counts["scenes"], 4),
         "groups": groups_card,
@@ -1065,6 +1098,10 @@ def _command_for(config: GenerateConfig, out: str | Path) -> str:
     cam = config.camera
     parts += ["--pitch", f"{cam.pitch:g}", "--yaw", f"{cam.yaw:g}", "--fov", f"{cam.fov:g}"]
     parts += ["--framing", cam.framing] + (["--span", f"{cam.span:g}"] if cam.framing != "auto" else [])
+    if config.engine != DEFAULT_ENGINE:
+        parts += ["--engine", config.engine]
+    if config.early_exit:
+        parts.append("--early-exit")
     if config.mask:
         parts.append("--mask")
     if config.nudges != 1:
