@@ -124,7 +124,7 @@ def test_the_overview_says_what_ran_the_headline_and_the_chance_level() -> None:
     assert "trained on 10 scenes per group" in text and PAPER_SIZE_RUNS["paper"].source in text
     calibrated = {**card, "parameters": {**card["parameters"], "sampler": "calibrated"}}
     text = "\n".join(str(getattr(b, "text", b)) for b in overview(results, what="", card=calibrated)[0])
-    assert "| 84.9 (16 groups) | 85.4 |" in text and PAPER_SIZE_RUNS["calibrated"].source in text
+    assert "| 84.9 (16 groups) | 82.5 |" in text and PAPER_SIZE_RUNS["calibrated"].source in text
     assert any(
         line.startswith("Generalization experiment, mean over 2 groups: 85.0% (95% CI") for line in lines
     )

@@ -135,14 +135,14 @@ PAPER_SIZE_RUNS: dict[str, ReferenceRun] = {
         },
     ),
     "calibrated": ReferenceRun(
-        description="teeter's paper-size CPU run: 16 x 1000 scenes, 500 training scenes per group, made "
-        "with the calibrated, balanced sampler and the camera of that time (pitch 12 degrees, fit to "
-        "each tower), towernet from scratch at 64 px",
-        source="docs/results/paper-size-cpu.json",
+        description="teeter's paper-size CPU run of the calibrated set-up (Run C): 16 x 1000 scenes, 500 "
+        "training scenes per group, the calibrated sampler balanced 50/50, pitch-35 camera fit to each "
+        "tower, towernet from scratch at 64 px",
+        source="docs/results/paper-size-calibrated-cpu.json",
         accuracy={
-            "intra": {"mean": 0.761},
-            "cross": {"simple_to_complex": 0.700, "complex_to_simple": 0.543},
-            "general": {"mean": 0.85425},
+            "intra": {"mean": 0.713},
+            "cross": {"simple_to_complex": 0.6075, "complex_to_simple": 0.56425},
+            "general": {"mean": 0.825},
         },
     ),
 }
