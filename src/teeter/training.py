@@ -110,8 +110,9 @@ class TrainConfig:
     target: str = "label"
     """What the model learns to answer: ``label`` (falls or not), ``mask`` (which pixels fall) or
     ``both`` (docs/learning.md#fall-masks-which-blocks-fall)."""
-    mask_weight: float = 1.0
-    """Weight of the fall-mask loss (pixel BCE + soft Dice) beside the label's BCE (``both``)."""
+    mask_weight: float = 0.5
+    """Weight of the fall-mask loss (pixel BCE + soft Dice) beside the label's BCE (``both``); 0.5
+    was chosen over 0.25 and 1 by validation accuracy at the paper's data size (docs/results.md)."""
 
     def resolved(self) -> TrainConfig:
         """The config with every default filled in (what is recorded)."""
