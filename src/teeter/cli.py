@@ -804,6 +804,57 @@ def _add_verify_flag(p: argparse.ArgumentParser, default: Default) -> None:
     )
 
 
+PRETRAINED_HELP = (
+    "start from ImageNet weights: 'imagenet' (torch cache) or a state_dict FILE (default: scratch)"
+)
+
+
+def _add_training_flags(p: argparse.ArgumentParser, default: Callable[[str], Default]) -> None:
+    """The flags that say how a network is trained, as `train` and every paper experiment take them;
+    ``default(name)`` reads each default from the command's own dataclass."""
+    p.add_argument(
+        "--model",
+        default=default("model"),
+        help="towernet (default: compact CPU CNN), towernet-s/-l, lenet, alexnet, vgg16, resnet18",
+    )
+    p.add_argument(
+        "--pretrained",
+        nargs="?",
+        const="imagenet",
+        default=None,
+        help=PRETRAINED_HELP,
+    )
+    p.add_argument(
+        "--epochs", type=_positive("--epochs"), default=default("epochs"), help="default %(default)s"
+    )
+    p.add_argument(
+        "--size", type=_positive("--size"), default=default("size"), help="input px (default: per model)"
+    )
+    p.add_argument(
+        "--batch-size",
+        type=_positive("--batch-size"),
+        default=default("batch_size"),
+        help="default %(default)s",
+    )
+    p.add_argument(
+        "--max-train-per-group",
+        type=_positive("--max-train-per-group"),
+        default=default("max_train_per_group"),
+    )
+    p.add_argument(
+        "--target",
+        default=default("target"),
+        help="label (falls or not), mask (which pixels fall; needs block masks) or both "
+        "(default %(default)s)",
+    )
+    p.add_argument("--seed", type=int, default=default("seed"), help="default %(default)s")
+    p.add_argument(
+        "--device",
+        default=default("device"),
+        help="auto (cuda, mps, cpu), cpu, cuda, mps (default %(default)s)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="teeter", description="Visual physical-stability prediction for block towers.")
     p.add_argument("--version", action="version", version=f"teeter {__version__}")
@@ -984,8 +1035,6 @@ def build_parser() -> argparse.ArgumentParser:
     sh.add_argument("--quiet", action="store_true", help="no progress bar")
     sh.set_defaults(func=cmd_shards)
 
-    model_help = "towernet (default: compact CPU CNN), towernet-s/-l, lenet, alexnet, vgg16, resnet18"
-    pre_help = "start from ImageNet weights: 'imagenet' (torch cache) or a state_dict FILE (default: scratch)"
     t = sub.add_parser("train", help="train a stability classifier on a dataset's training half")
     t.add_argument(
         "--data", required=True, help="dataset folder, or tar shards (a folder or URL with shards.json)"
@@ -994,15 +1043,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--train-groups", default=None, help="'all' or comma-separated groups (default: all)")
     t.add_argument("--test-groups", default=None, help="groups to evaluate on (default: the training groups)")
     tc = functools.partial(Default, "training", "TrainConfig")
-    t.add_argument("--model", default=tc("model"), help=model_help)
-    t.add_argument("--pretrained", nargs="?", const="imagenet", default=None, help=pre_help)
-    t.add_argument("--epochs", type=_positive("--epochs"), default=tc("epochs"), help="default %(default)s")
-    t.add_argument(
-        "--size", type=_positive("--size"), default=tc("size"), help="input px (default: per model)"
-    )
-    t.add_argument(
-        "--batch-size", type=_positive("--batch-size"), default=tc("batch_size"), help="default %(default)s"
-    )
+    _add_training_flags(t, tc)
     t.add_argument("--lr", type=float, default=tc("lr"), help="peak learning rate (default: per model)")
     t.add_argument(
         "--val-fraction",
@@ -1011,23 +1052,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="of the training half (default %(default)s)",
     )
     t.add_argument(
-        "--max-train-per-group", type=_positive("--max-train-per-group"), default=tc("max_train_per_group")
-    )
-    t.add_argument(
-        "--target",
-        default=tc("target"),
-        help="label (falls or not), mask (which pixels fall; needs block masks) or both "
-        "(default %(default)s)",
-    )
-    t.add_argument(
         "--mask-weight",
         type=float,
         default=tc("mask_weight"),
         help="weight of the fall-mask loss beside the label's (default %(default)s)",
     )
     t.add_argument("--no-mirror", action="store_true", help="no left-right mirror augmentation")
-    t.add_argument("--seed", type=int, default=tc("seed"), help="default %(default)s")
-    t.add_argument("--device", default=tc("device"), help="auto (cuda, mps, cpu), cpu, cuda, mps")
     t.add_argument(
         "--threads", type=_positive("--threads"), default=tc("threads"), help="CPU threads (default 1)"
     )
@@ -1080,11 +1110,7 @@ def build_parser() -> argparse.ArgumentParser:
         x = es.add_parser(which, help=what)
         x.add_argument("--data", required=True, help="dataset folder")
         x.add_argument("--out", default="experiments", help="output folder (default experiments)")
-        x.add_argument("--model", default=ex("model"), help=model_help)
-        x.add_argument("--pretrained", nargs="?", const="imagenet", default=None, help=pre_help)
-        x.add_argument(
-            "--epochs", type=_positive("--epochs"), default=ex("epochs"), help="default %(default)s"
-        )
+        _add_training_flags(x, ex)
         x.add_argument(
             "--intra-epochs",
             type=_positive("--intra-epochs"),
@@ -1092,29 +1118,8 @@ def build_parser() -> argparse.ArgumentParser:
             help="default: --epochs",
         )
         x.add_argument(
-            "--size", type=_positive("--size"), default=ex("size"), help="input px (default: per model)"
-        )
-        x.add_argument(
-            "--batch-size",
-            type=_positive("--batch-size"),
-            default=ex("batch_size"),
-            help="default %(default)s",
-        )
-        x.add_argument(
-            "--max-train-per-group",
-            type=_positive("--max-train-per-group"),
-            default=ex("max_train_per_group"),
-        )
-        x.add_argument(
             "--pilot-models", default=None, help="comma-separated (default: the paper's three + 2)"
         )
-        x.add_argument(
-            "--target",
-            default=ex("target"),
-            help="label, mask or both (fall masks need block masks; default %(default)s)",
-        )
-        x.add_argument("--seed", type=int, default=ex("seed"), help="default %(default)s")
-        x.add_argument("--device", default=ex("device"), help="default %(default)s")
         _add_verify_flag(x, ex("verify"))
         x.add_argument("--quiet", action="store_true")
         x.set_defaults(func=cmd_experiment)
@@ -1170,7 +1175,7 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--out", required=True, help="output folder (rerun to resume)")
     u.add_argument("--device", default=rp("device"), help="default %(default)s")
     u.add_argument("--workers", type=_positive("--workers"), default=None, help="generation processes")
-    u.add_argument("--pretrained", nargs="?", const="imagenet", default=None, help=pre_help)
+    u.add_argument("--pretrained", nargs="?", const="imagenet", default=None, help=PRETRAINED_HELP)
     _add_sampler_flags(u, functools.partial(Default, "experiments", "Preset"))
     u.add_argument("--quiet", action="store_true")
     u.set_defaults(func=cmd_reproduce)
