@@ -329,7 +329,7 @@ def _judge_scores(
     fall mask, the blocks it says fall, and the block it says falls first."""
     from .physics import first_moved
 
-    ious, block_right, block_n, first_right, first_n = [], 0, 0, 0, 0
+    ious, block_right, block_n, picks, truths = [], 0, 0, [], []
     for s in scenes:
         pred_mask, falls, first = answer(s)
         ious.append(iou(pred_mask, fall_mask(s.block_mask, s.moved)))
@@ -337,14 +337,14 @@ def _judge_scores(
         moved = set(s.moved)
         block_right += sum((int(k) in falls) == (int(k) in moved) for k in seen)
         block_n += len(seen)
-        truth = set(first_moved(s.first_exceeded))
+        truth = first_moved(s.first_exceeded)
         if truth:
-            first_n += 1
-            first_right += int(first in truth)
+            picks.append(first)
+            truths.append(truth)
     return {
         "mask_iou": _mean_ci(ious),
         "block_accuracy": _proportion(block_right, block_n),
-        "first_block_accuracy": _proportion(first_right, first_n),
+        "first_block_accuracy": first_block_accuracy(picks, truths),
     }
 
 
@@ -426,6 +426,4 @@ def first_block_accuracy(
         p is not None and int(p) >= 0 and int(p) in set(f)
         for p, f in zip(predicted_block, first_blocks, strict=True)
     )
-    n = len(first_blocks)
-    lo, hi = wilson(correct, n)
-    return {"n": n, "correct": int(correct), "accuracy": correct / n if n else None, "ci95": [lo, hi]}
+    return {"correct": int(correct), **_proportion(int(correct), len(first_blocks))}
