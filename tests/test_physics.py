@@ -230,3 +230,22 @@ def test_nudges_stay_free_of_interpenetration_and_flag_a_knife_edge_tower():
     robust = stack([0.0, 0.05])
     assert is_fragile(edge, simulate(edge).stable, np.random.default_rng(1), nudges=12)
     assert not is_fragile(robust, True, np.random.default_rng(1), nudges=2)
+
+
+@pytest.mark.parametrize(
+    "params, message",
+    [
+        (PhysicsParams(restitution=0.3), "restitution must be 0 for the mujoco engine"),
+        (PhysicsParams(solver_iterations=50), "solver_iterations is a Bullet setting"),
+    ],
+)
+def test_mujoco_refuses_settings_it_cannot_honour_wherever_it_is_called(params, message):
+    pytest.importorskip("mujoco")
+    from teeter.dataset import GenerateConfig, check_config
+    from teeter.physics import EngineError
+
+    with pytest.raises(EngineError, match=message):
+        simulate(stack([0.0]), params, engine="mujoco")
+    with pytest.raises(EngineError, match=message):
+        check_config(GenerateConfig(engine="mujoco", physics=params))
+    assert simulate(stack([0.0]), params).stable, "Bullet honours both"

@@ -259,11 +259,7 @@ def check_config(config: GenerateConfig) -> None:
             raise DatasetError(f"{name} must be True or False (got {getattr(config, name)!r})")
     check_tower(config.tower)
     check_physics(config.physics)
-    check_engine(config.engine)
-    if config.engine != "bullet" and config.physics.solver_iterations is not None:
-        raise DatasetError("physics.solver_iterations is a Bullet setting; leave it None for other engines")
-    if config.engine == "mujoco" and config.physics.restitution != 0:
-        raise DatasetError("physics.restitution must be 0 for the mujoco engine (its contacts do not bounce)")
+    check_engine(config.engine, config.physics)
 
 
 @dataclass(frozen=True)

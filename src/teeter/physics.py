@@ -147,11 +147,16 @@ class World(Protocol):
     def close(self) -> None: ...
 
 
-def check_engine(engine: str) -> None:
-    """EngineError unless ``engine`` is one of :data:`ENGINES`; EngineMissing when it is ``mujoco``
-    and MuJoCo is not installed (both one line, naming what is valid or how to install)."""
+def check_engine(engine: str, params: PhysicsParams | None = None) -> None:
+    """EngineError unless ``engine`` is one of :data:`ENGINES` and can honour ``params`` (Bullet's
+    solver iterations and a bouncing contact are Bullet's alone); EngineMissing when it is
+    ``mujoco`` and MuJoCo is not installed (each one line, naming what is valid or how to install)."""
     if engine not in ENGINES:
         raise EngineError(f"unknown engine {engine!r}; valid engines: {', '.join(ENGINES)}")
+    if params is not None and engine != "bullet" and params.solver_iterations is not None:
+        raise EngineError("physics.solver_iterations is a Bullet setting; leave it None for other engines")
+    if params is not None and engine == "mujoco" and params.restitution != 0:
+        raise EngineError("physics.restitution must be 0 for the mujoco engine (its contacts do not bounce)")
     if engine == "mujoco":
         from ._mujoco import load
 
@@ -187,7 +192,7 @@ def engine_record(engine: str) -> dict[str, Any]:
 
 def open_world(engine: str, scene: Scene, params: PhysicsParams = PhysicsParams()) -> World:
     """``scene`` built in a fresh world of ``engine``, at rest at t = 0."""
-    check_engine(engine)
+    check_engine(engine, params)
     if engine == "mujoco":
         from ._mujoco import MujocoWorld
 
