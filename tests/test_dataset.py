@@ -12,6 +12,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 from PIL import Image
@@ -126,6 +127,35 @@ def test_resuming_with_other_parameters_is_refused(one_worker, tmp_path):
     )
     with pytest.raises(DatasetError, match="size differ"):
         generate(out, GenerateConfig(groups=("4B-2D-Uni",), per_group=2, size=48, nudges=0), workers=1)
+
+
+def test_a_new_dataset_has_block_and_fall_masks_and_says_so(one_worker):
+    df = load_index(one_worker)
+    card = load_card(one_worker)
+    assert card["parameters"]["mask"] is True and "--no-mask" not in card["command"]
+    assert df["mask"].notna().all() and df["fall_mask"].notna().all()
+    for row in df.itertuples():
+        ids = np.asarray(Image.open(one_worker / row.mask))
+        falls = np.asarray(Image.open(one_worker / row.fall_mask))
+        assert ids.shape == falls.shape == (32, 32)
+        assert (falls > 0).any() == (not row.stable)
+
+
+def test_a_dataset_made_without_masks_resumes_without_them_and_refuses_mask(tmp_path):
+    out, cfg = tmp_path / "plain", replace(SMALL, groups=GROUPS[:1], per_group=2, mask=False)
+    generate(out, cfg, workers=1, progress=False)
+    assert "--no-mask" in load_card(out)["command"]
+    for path in (out / "work" / "config.json", out / "dataset.json"):  # as an older teeter wrote it
+        record = json.loads(path.read_text())
+        (record.get("parameters") or record).pop("mask")
+        path.write_text(json.dumps(record))
+    generate(out, replace(cfg, mask=None), workers=1, progress=False)  # the default: as recorded
+    assert load_index(out)["mask"].isna().all() and not (out / "masks").exists()
+    generate(out, replace(cfg, mask=None, groups=GROUPS), workers=1, progress=False)
+    assert len(load_index(out)) == 4 and not (out / "fall_masks").exists()
+    with pytest.raises(DatasetError, match="mask differ"):
+        generate(out, replace(cfg, mask=True), workers=1, progress=False)
+    assert len(load_index(out)) == 4
 
 
 def test_natural_mode_keeps_the_first_candidates_whatever_their_label(tmp_path):

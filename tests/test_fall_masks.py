@@ -90,9 +90,13 @@ def test_fall_mask_by_hand() -> None:
     assert not fall_mask(ids, []).any()
 
 
-def test_fall_mask_target_needs_block_masks(data: Path, tmp_path: Path, capsys) -> None:
-    out = tmp_path / "run"
-    args = ["train", "--data", str(data), "--out", str(out), "--target", "both", "--epochs", "1"]
+def test_fall_mask_target_needs_block_masks(tmp_path: Path, capsys) -> None:
+    plain, out = tmp_path / "plain", tmp_path / "run"
+    config = GenerateConfig(
+        groups=GROUPS[:1], per_group=4, size=32, nudges=0, sampler="calibrated", mask=False
+    )
+    generate(plain, config, workers=1, progress=False)
+    args = ["train", "--data", str(plain), "--out", str(out), "--target", "both", "--epochs", "1"]
     assert main([*args, "--size", "32", "--quiet"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "no block mask" in err and "--mask" in err

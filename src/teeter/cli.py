@@ -90,12 +90,11 @@ def cmd_generate(args: argparse.Namespace) -> int:
     config = GenerateConfig(
         groups=groups,
         balanced=args.balanced,
-        mask=args.mask,
         tower=tower,
         sampler=sampler,
         camera=_camera_arg(args, get_sampler(sampler).camera),
         randomize=parse(args.randomize) if args.randomize is not None else None,
-        **given(args, "per_group", "size", "seed", "nudges", "engine", "early_exit"),
+        **given(args, "per_group", "size", "seed", "nudges", "engine", "early_exit", "mask"),
     )
     executor = None
     if args.scheduler:
@@ -896,10 +895,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_sampler_flags(g, gen)
     _add_camera_flags(g, "default")
-    g.add_argument(
+    masks = g.add_mutually_exclusive_group()
+    masks.add_argument(
         "--mask",
-        action="store_true",
-        help="also write a block-id mask and a fall mask (the blocks that move) per scene",
+        action="store_const",
+        const=True,
+        default=gen("mask"),
+        help="write a block-id mask and a fall mask (the blocks that move) beside each picture "
+        "(the default for a new dataset; one being resumed keeps what it recorded)",
+    )
+    masks.add_argument(
+        "--no-mask", dest="mask", action="store_const", const=False, help="pictures only, no masks"
     )
     g.add_argument(
         "--nudges",

@@ -95,7 +95,9 @@ class GenerateConfig:
     seed: int = 0
     balanced: bool | None = None
     """None takes the sampler's default: natural base rates for paper, 50/50 for calibrated."""
-    mask: bool = False
+    mask: bool | None = None
+    """Write a block-id mask and a fall mask (the blocks that move) beside each picture. None: yes
+    for a new dataset; a resumed or extended one keeps what it recorded (:func:`generate`)."""
     nudges: int = 1
     tower: TowerParams | PaperParams | CubeParams | None = None
     """The sampler's parameters; None takes its defaults."""
@@ -255,8 +257,10 @@ def check_config(config: GenerateConfig) -> None:
     _check_number("`seed`", config.seed, 0, MAX_SEED, whole=True)
     _check_number("`nudges`", config.nudges, 0, 100, whole=True)
     for name in ("balanced", "mask", "early_exit"):
-        if not isinstance(getattr(config, name), bool):
-            raise DatasetError(f"{name} must be True or False (got {getattr(config, name)!r})")
+        value = getattr(config, name)
+        if not (isinstance(value, bool) or (name == "mask" and value is None)):
+            valid = "True, False or None" if name == "mask" else "True or False"
+            raise DatasetError(f"{name} must be {valid} (got {value!r})")
     check_tower(config.tower)
     check_physics(config.physics)
     check_engine(config.engine, config.physics)
@@ -455,8 +459,9 @@ def _ledger_row(outcome: SceneOutcome, accepted: bool, paths: dict[str, str | No
 
 def _differing(theirs: dict[str, Any], mine: dict[str, Any], prefix: str = "") -> list[str]:
     """The keys (``tower.size_sigma`` for nested ones) whose values differ; a key that ``theirs``
-    lacks (recorded by an older teeter) counts as holding today's default."""
-    defaults = json.loads(json.dumps(GenerateConfig().identity()))
+    lacks (recorded by an older teeter) counts as holding today's default, and one made before
+    masks as having none."""
+    defaults = json.loads(json.dumps(GenerateConfig(mask=False).identity()))
     for part in prefix.split(".")[:-1]:
         defaults = defaults.get(part, {})
     out = []
@@ -504,6 +509,36 @@ def _json_file(path: Path, what: str) -> Any:
         return json.loads(path.read_bytes())
     except (OSError, ValueError) as e:
         raise DatasetError(f"{path} cannot be read as {what}: {getattr(e, 'strerror', None) or e}") from None
+
+
+def with_recorded_mask(config: GenerateConfig, *readers: Callable[[str], bytes | None]) -> GenerateConfig:
+    """``config`` with ``mask=None`` settled: what the dataset already in the folder recorded,
+    else True. Each reader returns a file of it (relative to its folder) or None. A dataset
+    recorded without the key predates masks and has none; unreadable records are left to
+    :func:`existing_groups` to refuse."""
+    from dataclasses import replace
+
+    if config.mask is not None:
+        return config
+    for rel in ("work/config.json", "dataset.json"):
+        try:
+            data = next((d for read in readers if (d := read(rel)) is not None), None)
+            params = json.loads(data) if data is not None else None
+        except (OSError, ValueError):
+            continue
+        if isinstance(params, dict) and rel == "dataset.json":
+            params = params.get("parameters")
+        if isinstance(params, dict):
+            return replace(config, mask=bool(params.get("mask", False)))
+    return replace(config, mask=True)
+
+
+def _reader(folder: Path) -> Callable[[str], bytes | None]:
+    def read(rel: str) -> bytes | None:
+        path = folder / rel
+        return path.read_bytes() if path.is_file() else None
+
+    return read
 
 
 def existing_groups(out: Path, config: GenerateConfig) -> list[str]:
@@ -616,6 +651,11 @@ class _Remote:
     def get(self, rel: str) -> bytes:
         return self.fs.cat_file(f"{self.root}/{rel}")
 
+    def read(self, rel: str) -> bytes | None:
+        """The file ``rel`` at the URL, or None if there is none."""
+        path = f"{self.root}/{rel}"
+        return self.fs.cat_file(path) if self.fs.exists(path) else None
+
     def existing_groups(self, config: GenerateConfig) -> list[str]:
         """:func:`existing_groups` for the URL: refuse one that holds anything but a teeter
         dataset made with ``config``'s parameters."""
@@ -702,8 +742,9 @@ def generate(
         raise DatasetError("`staging` is only for an `out` URL; a local `out` keeps its own ledgers")
     check_config(config)
     local = (Path(staging) if staging else staging_folder(str(out))) if is_url(out) else Path(out)
-    have = existing_groups(local, config)
     remote = _Remote(str(out)) if is_url(out) else None
+    config = with_recorded_mask(config, _reader(local), *([remote.read] if remote is not None else []))
+    have = existing_groups(local, config)
     if remote is not None:
         have = list(dict.fromkeys([*remote.existing_groups(config), *have]))
     full = _all_groups(config, have)
@@ -1098,8 +1139,8 @@ def _command_for(config: GenerateConfig, out: str | Path) -> str:
         parts += ["--engine", config.engine]
     if config.early_exit:
         parts.append("--early-exit")
-    if config.mask:
-        parts.append("--mask")
+    if not config.mask:
+        parts.append("--no-mask")
     if config.nudges != 1:
         parts += ["--nudges", str(config.nudges)]
     for flag, key in (("--size-sigma", "size_sigma"), ("--size-delta", "size_delta")):

@@ -260,8 +260,8 @@ def _require_block_masks(data: Path, rows: pd.DataFrame) -> None:
     if missing:
         raise TrainError(
             f"{missing} of {len(rows)} scenes of {rows['group'].iloc[0]} in {data} have no block mask, "
-            "and the fall mask is drawn from it; make the dataset with teeter generate --mask, or "
-            "re-render it with masks: teeter render DIR --out DIR2 --mask"
+            "and the fall mask is drawn from it (made with --no-mask?); re-render it with masks: "
+            "teeter render DIR --out DIR2 --mask"
         )
 
 
