@@ -108,12 +108,9 @@ def curve_of(joined: pd.DataFrame, edges: Sequence[float] = EDGES_MM) -> pd.Data
 
 def records(table: pd.DataFrame) -> list[dict[str, Any]]:
     """A curve as JSON-ready rows (infinite edges as None), for results files."""
-    out = []
-    for row in table.to_dict("records"):
-        out.append(
-            {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in row.items()}
-        )
-    return out
+    from .results import json_records
+
+    return json_records(table)
 
 
 def from_records(rows: Sequence[dict[str, Any]]) -> pd.DataFrame:

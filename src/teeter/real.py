@@ -40,6 +40,7 @@ from .errors import TeeterError
 from .files import atomic_path, sha256_file, writable_folder
 from .pictures import PREPROCESSING
 from .report import MISSING, Block, Figure, Heading, Paragraph, Table, percent, percent_range
+from .results import json_records
 from .scoring import THRESHOLD, answers_accuracy, cohen_kappa, correlation, judged_to_fall, metrics, wilson
 
 LABELS = "labels.csv"
@@ -273,8 +274,8 @@ def evaluate_photos(
         "kappa_human_majority": judges["model"]["kappa_human_majority"],
         "human_fraction_correlation": correlation(p_fall, fraction) if fraction is not None else None,
         "judges": judges,
-        "photos": _records(per_photo),
-        "gallery": {kind: _records(frame) for kind, frame in galleries.items()},
+        "photos": json_records(per_photo),
+        "gallery": {kind: json_records(frame) for kind, frame in galleries.items()},
         "model_record": _model_record(model, meta),
         "photo_folder": str(found.folder.resolve()),
         "pictures": str(found.pictures.resolve()),
@@ -345,14 +346,6 @@ def _galleries(per_photo: pd.DataFrame, most: int) -> dict[str, pd.DataFrame]:
         "wrong": ranked[ranked["correct"] == 0].head(most),
         "right": ranked[ranked["correct"] == 1].head(most),
     }
-
-
-def _records(frame: pd.DataFrame) -> list[dict[str, Any]]:
-    """Rows as JSON records, NaN as null."""
-    return [
-        {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in row.items()}
-        for row in frame.astype(object).to_dict("records")
-    ]
 
 
 def _model_record(spec: str | Path, meta: dict[str, Any]) -> dict[str, Any]:

@@ -13,6 +13,7 @@ Torch-free, so ``teeter score`` (any model's predictions in the paper's tables) 
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -403,6 +404,14 @@ def _mean(xs: Sequence[float]) -> float:
 def _attr(group: str, attr: str) -> str:
     g = parse_group(group)
     return f"{g.n_blocks}B" if attr == "n_blocks" else getattr(g, attr)
+
+
+def json_records(frame: pd.DataFrame) -> list[dict[str, Any]]:
+    """Rows of ``frame`` as JSON-ready records: Python values, NaN and infinities as None."""
+    return [
+        {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in row.items()}
+        for row in frame.astype(object).to_dict("records")
+    ]
 
 
 def write_json(path: str | Path, data: Any) -> None:
