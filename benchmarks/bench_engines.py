@@ -53,7 +53,13 @@ def run_generate(out: Path, config: GenerateConfig) -> float:
 
 def bench_sampler(sampler: str, per_group: int, seed: int, work: Path) -> dict[str, Any]:
     base = GenerateConfig(
-        per_group=per_group, size=DEFAULT_SIZE, seed=seed, balanced=False, nudges=0, sampler=sampler
+        per_group=per_group,
+        size=DEFAULT_SIZE,
+        seed=seed,
+        balanced=False,
+        nudges=0,
+        sampler=sampler,
+        mask=False,  # the plain loop draws the picture only
     )
     modes: dict[str, Any] = {}
     for engine, early in MODES:
