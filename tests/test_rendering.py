@@ -216,3 +216,129 @@ def test_show_puts_the_fall_mask_beside_the_picture_and_the_final_state(tmp_path
     assert np.array_equal(red, render(scene, 64, camera=camera).mask == 1) and red.sum() > 20
     assert [t for t, _ in outcome_panels(scene, None, [], size=64, camera=camera)] == ["t = 0"]
     assert Image.open(show_scene(scene, tmp_path / "s.png", sim=sim, size=64)).size[0] > 600
+
+
+# --- the kept render client ------------------------------------------------------------------
+
+
+def looked_scenes() -> list[Scene]:
+    """Pictures that differ in every way the renderer does: plain wood, a tall tower, painted
+    cubes on cloth with a full random look, and wood towers with a random look."""
+    from teeter.dataset import with_look
+    from teeter.randomize import FULL, draw
+    from teeter.samplers import get_sampler, sample_cubes
+    from teeter.scenes import CUBE_GROUPS, block_rng, look_rng, parse_group
+
+    cube, wood = CUBE_GROUPS[2], parse_group("6B-3D-NonUni")
+    cloth = with_look(
+        sample_cubes(cube, block_rng(0, cube, 3)),
+        draw(FULL, look_rng(0, cube, 3)),
+        get_sampler("cubes").camera,
+        "cloth",
+    )
+    from teeter.samplers import sample_paper
+
+    looked = with_look(
+        sample_paper(wood, block_rng(0, wood, 2)), draw(FULL, look_rng(0, wood, 2)), Camera(), "wood"
+    )
+    return [tower(), tall_tower(), cloth, looked, tower(2.0)]
+
+
+def pictures(scenes: list[Scene], size: int = 64) -> list[bytes]:
+    return [(lambda r: r.png() + r.mask_png())(render(s, size)) for s in scenes]
+
+
+def fresh_pictures(scenes: list[Scene], size: int = 64) -> list[bytes]:
+    """Each picture from a client made for it alone, as every picture was before clients were kept."""
+    from teeter import rendering
+
+    out = []
+    for s in scenes:
+        rendering._client().drop()
+        out.append(pictures([s], size)[0])
+        rendering._client().drop()
+    return out
+
+
+def test_the_kept_render_client_draws_the_bytes_of_a_fresh_client_in_any_order():
+    from teeter import rendering
+
+    scenes = looked_scenes()
+    fresh = fresh_pictures(scenes)
+    client = rendering._client()
+    kept = pictures(scenes) + pictures(scenes[::-1])
+    assert rendering._client() is client, "the client was not kept"
+    assert kept == fresh + fresh[::-1]
+    assert len(set(fresh)) == len(fresh)
+
+
+def test_the_kept_render_client_resets_without_changing_a_byte(monkeypatch):
+    from teeter import rendering
+
+    scenes = looked_scenes()
+    fresh = fresh_pictures(scenes)
+    monkeypatch.setattr(rendering, "RESET_EVERY", 2)
+    assert pictures(scenes * 2) == fresh * 2
+
+
+def _child_picture(scene: Scene) -> tuple[int, int, bytes]:
+    import os
+
+    from teeter import rendering
+
+    data = pictures([scene])[0]
+    return os.getpid(), rendering._client().pid, data
+
+
+def test_a_forked_process_makes_its_own_render_client_and_the_same_bytes():
+    import multiprocessing
+    import os
+
+    from teeter import rendering
+
+    scene = looked_scenes()[2]
+    here = pictures([scene])[0]
+    parent = rendering._client()
+    with multiprocessing.get_context("fork").Pool(1) as pool:
+        pid, client_pid, there = pool.apply(_child_picture, (scene,))
+    assert pid != os.getpid() and client_pid == pid, "the child used its parent's client"
+    assert there == here
+    assert rendering._client() is parent and pictures([scene])[0] == here
+
+
+def test_threads_draw_with_their_own_clients_at_once():
+    import threading
+    from concurrent.futures import ThreadPoolExecutor
+
+    from teeter import rendering
+
+    scenes = looked_scenes()
+    fresh = fresh_pictures(scenes)
+
+    together = threading.Barrier(3)
+
+    def draw_all(_: int) -> tuple[int, list[bytes]]:
+        together.wait()
+        return id(rendering._client()), [pictures([s])[0] for s in scenes * 3]
+
+    with ThreadPoolExecutor(3) as pool:
+        runs = list(pool.map(draw_all, range(3)))
+    assert len({client for client, _ in runs}) == 3
+    assert all(out == fresh * 3 for _, out in runs)
+
+
+def test_a_render_client_disconnects_when_it_goes_and_only_in_its_own_process():
+    import pybullet as pb
+
+    from teeter import rendering
+
+    client = rendering._RenderClient()
+    cid = client.cid
+    assert pb.isConnected(cid)
+    del client
+    assert not pb.isConnected(cid)
+    inherited = rendering._RenderClient()
+    inherited.pid = -1  # as a forked child sees its parent's client
+    inherited.close()
+    assert pb.isConnected(inherited.cid)
+    pb.disconnect(inherited.cid)

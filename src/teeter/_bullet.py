@@ -10,6 +10,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .physics import row_norms
+
 try:
     sys.stdout.flush()
     sys.stderr.flush()
@@ -96,10 +98,8 @@ class BulletWorld:
 
     def speeds(self) -> np.ndarray:
         """Per block, |v| + |omega| r (r: half its diagonal): a bound on the speed of any of its points."""
-        vel = [pb.getBaseVelocity(i, physicsClientId=self.cid) for i in self.ids]
-        lin = np.linalg.norm([v[0] for v in vel], axis=1)
-        ang = np.linalg.norm([v[1] for v in vel], axis=1)
-        return lin + ang * self.radius
+        vel = np.array([pb.getBaseVelocity(i, physicsClientId=self.cid) for i in self.ids])
+        return row_norms(vel[:, 0]) + row_norms(vel[:, 1]) * self.radius
 
     def close(self) -> None:
         pb.disconnect(self.cid)

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .errors import TeeterError
+from .physics import row_norms
 
 if TYPE_CHECKING:
     from .physics import MujocoSettings, PhysicsParams
@@ -99,7 +100,7 @@ class MujocoWorld:
     def speeds(self) -> np.ndarray:
         """Per block, |v| + |omega| r (r: half its diagonal): a bound on the speed of any of its points."""
         vel = self.data.qvel.reshape(self.n, 6)
-        return np.linalg.norm(vel[:, :3], axis=1) + np.linalg.norm(vel[:, 3:], axis=1) * self.radius
+        return row_norms(vel[:, :3]) + row_norms(vel[:, 3:]) * self.radius
 
     def close(self) -> None:
         pass

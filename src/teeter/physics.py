@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any, Protocol
 
 import numpy as np
@@ -121,9 +121,17 @@ class SimResult:
         return first_moved(self.first_exceeded)
 
     def to_dict(self) -> dict[str, Any]:
-        d = asdict(self)
+        d = {f.name: _copied(getattr(self, f.name)) for f in fields(self)}
         d["n_moved"] = self.n_moved
         return d
+
+
+def _copied(value: Any) -> Any:
+    """``value`` with its lists (and lists in lists) copied: what ``asdict`` gives a record of
+    numbers and lists, without its deep copy of every number (a noticeable share of a label's time)."""
+    if isinstance(value, list):
+        return [_copied(v) for v in value]
+    return value
 
 
 def first_moved(first_exceeded: Sequence[float | None]) -> list[int]:
@@ -202,6 +210,12 @@ def open_world(engine: str, scene: Scene, params: PhysicsParams = PhysicsParams(
     return BulletWorld(scene, params, CHECK_EVERY, GRAVITY)
 
 
+def row_norms(a: np.ndarray) -> np.ndarray:
+    """The Euclidean norm of each row of ``a``: bit for bit ``np.linalg.norm(a, axis=1)`` (the
+    same sum of squares), without its argument checks, which cost more than the sum for a tower."""
+    return np.sqrt(np.add.reduce(a * a, axis=1))
+
+
 def _quat_angle(q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
     dots = np.clip(np.abs(np.sum(q0 * q1, axis=1)), 0.0, 1.0)
     return 2 * np.arccos(dots)
@@ -260,14 +274,16 @@ def run_world(
     for chunk in range(1, n_chunks + 1):
         world.advance()
         pos = world.positions()
-        disp = np.linalg.norm(pos - p0, axis=1)
-        t = chunk * CHECK_EVERY * dt
-        for k in np.nonzero(disp > params.tau)[0]:
-            if first[k] is None:
-                first[k] = round(t, 6)
-        if label_only and any(f is not None for f in first):
-            early = chunk < n_chunks
-            break
+        disp = row_norms(pos - p0)
+        over = disp > params.tau
+        if over.any():
+            t = round(chunk * CHECK_EVERY * dt, 6)
+            for k in np.flatnonzero(over):
+                if first[k] is None:
+                    first[k] = t
+            if label_only:
+                early = chunk < n_chunks
+                break
         if early_exit:
             still = disp.max() <= params.stable_bound and world.speeds().max() <= params.stable_speed
             calm = calm + 1 if still else 0
@@ -279,7 +295,7 @@ def run_world(
         raise SimulationError(
             f"the simulation went non-finite by t = {chunk * CHECK_EVERY * dt:g} s; no label"
         )
-    disp = np.linalg.norm(pos - p0, axis=1)
+    disp = row_norms(pos - p0)
     moved = [int(k) for k in np.nonzero(disp > params.tau)[0]]
     if early:
         moved = [k for k, f in enumerate(first) if f is not None]

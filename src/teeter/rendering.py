@@ -19,7 +19,9 @@ from __future__ import annotations
 import hashlib
 import io
 import math
+import os
 import tempfile
+import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
@@ -154,6 +156,71 @@ def _texture_path(kind: str = "wood") -> str:
     return str(path)
 
 
+class _RenderClient:
+    """The pybullet DIRECT client that draws this thread's pictures, with the textures loaded
+    into it: made once and kept, since a fresh client and texture per picture cost more than
+    the picture itself (docs/performance.md). Each picture's bodies are removed after it is
+    drawn, so every picture starts from an empty world, as in a fresh client, and gives the
+    same bytes (tests/test_rendering.py checks)."""
+
+    def __init__(self) -> None:
+        self.pid = os.getpid()
+        self.cid = pb.connect(pb.DIRECT)
+        self.textures: dict[str, int] = {}
+        self.pictures = 0
+        self.closed = False
+
+    def texture(self, kind: str) -> int:
+        if kind not in self.textures:
+            self.textures[kind] = pb.loadTexture(_texture_path(kind), physicsClientId=self.cid)
+        return self.textures[kind]
+
+    def clear(self, bodies: Sequence[int]) -> None:
+        """Remove a picture's bodies; every :data:`RESET_EVERY` pictures also reset the world,
+        which frees the visual shapes that pybullet keeps after their bodies are gone."""
+        for body in bodies:
+            pb.removeBody(body, physicsClientId=self.cid)
+        self.pictures += 1
+        if self.pictures >= RESET_EVERY:
+            pb.resetSimulation(physicsClientId=self.cid)
+            self.textures.clear()
+            self.pictures = 0
+
+    def close(self) -> None:
+        """Disconnect, in the process that made the client only (a forked child's copy of its
+        parent's client is left alone); pybullet reuses the number of a closed client."""
+        if not self.closed and self.pid == os.getpid() and pb.isConnected(self.cid):
+            pb.disconnect(self.cid)
+        self.closed = True
+
+    def drop(self) -> None:
+        """Close and forget this thread's client (after a failed picture, whose bodies may still
+        be in it): the next picture makes a new one."""
+        self.close()
+        _held.client = None
+
+    def __del__(self) -> None:
+        """A thread's client goes with its thread (a threaded server's request threads)."""
+        try:
+            self.close()
+        except Exception:  # pybullet already torn down at interpreter exit
+            pass
+
+
+RESET_EVERY = 1000
+"""Pictures between resets of the kept render client (a reset costs about one texture load)."""
+_held = threading.local()
+
+
+def _client() -> _RenderClient:
+    """This thread's render client, made on first use in each process: a client inherited from
+    the parent of a forked process (a worker pool, a Dask worker) is never used."""
+    client = getattr(_held, "client", None)
+    if client is None or client.pid != os.getpid() or not pb.isConnected(client.cid):
+        client = _held.client = _RenderClient()
+    return client
+
+
 def _light(look: dict | None) -> tuple[float, float, float]:
     """The key light's direction, turned by the look's azimuth and raised by its elevation."""
     if not look:
@@ -217,9 +284,12 @@ def render(
         tint = np.array([look[f"backdrop_{c}"] for c in "rgb"]) * float(look["backdrop_gain"])
         ground_rgba = (*np.clip(np.array(GROUND_RGBA[:3]) * tint, 0, 1), 1.0)
         background = np.clip(background * tint, 0, 1)
-    cid = pb.connect(pb.DIRECT)
+    client = _client()
+    cid = client.cid
+    bodies: dict[int, int] = {}
+    ground = -1
     try:
-        tex = pb.loadTexture(_texture_path("paint" if cloth else "wood"), physicsClientId=cid)
+        tex = client.texture("paint" if cloth else "wood")
         lo, hi = (frame or scene).bounds()
         span = float(max(hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2])) * 4 + 4 + camera.span
         ground_shape = pb.createVisualShape(
@@ -232,7 +302,6 @@ def render(
             basePosition=[(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, -0.005],
             physicsClientId=cid,
         )
-        bodies = {}
         for k, b in enumerate(scene.blocks):
             vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=[s / 2 for s in b.size], physicsClientId=cid)
             body = pb.createMultiBody(
@@ -258,8 +327,10 @@ def render(
             lightSpecularCoeff=SPECULAR,
             physicsClientId=cid,
         )
-    finally:
-        pb.disconnect(cid)
+    except BaseException:
+        client.drop()
+        raise
+    client.clear([ground, *bodies])
     rgba = np.asarray(rgba, dtype=np.uint8).reshape(size, size, 4)
     seg = np.asarray(seg, dtype=np.int64).reshape(size, size)
     mask = np.full(seg.shape, -1, dtype=np.int16)

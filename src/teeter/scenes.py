@@ -13,7 +13,7 @@ import json
 import math
 import os
 import stat
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -81,9 +81,10 @@ class Scene:
     meta: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
+        names = [f.name for f in fields(Block)]
         out: dict[str, Any] = {
             "blocks": [
-                {k: [float(v) for v in vals] for k, vals in asdict(b).items() if vals is not None}
+                {k: [float(v) for v in vals] for k in names if (vals := getattr(b, k)) is not None}
                 for b in self.blocks
             ]
         }
