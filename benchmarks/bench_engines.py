@@ -61,19 +61,27 @@ def bench_sampler(sampler: str, per_group: int, seed: int, work: Path) -> dict[s
         cpu = run_generate(work / f"{sampler}-{engine}-{early}", config)
         modes[mode_name(engine, early)] = {"cpu": cpu, "out": work / f"{sampler}-{engine}-{early}"}
     index = load_index(modes[mode_name(*MODES[0])]["out"])
-    naive_cpu = 0.0
+    naive_cpu = naive_render = 0.0
     naive_labels = {}
     by_group: dict[str, dict[str, float]] = {g.name: {"naive": 0.0} for g in GROUPS}
     for _, row in index.iterrows():
         scene = scene_from_dict(json.loads(row["scene"]), check=False)
         t0 = time.process_time()
         result = naive_simulate(scene)
+        t1 = time.process_time()
         render(scene, DEFAULT_SIZE).png()
         dt = time.process_time() - t0
         naive_cpu += dt
+        naive_render += dt - (t1 - t0)
         by_group[row["group"]]["naive"] += dt
         naive_labels[row["scene_id"]] = result.stable
-    out = {"sampler": sampler, "scenes": len(index), "naive_cpu": naive_cpu, "modes": {}}
+    out = {
+        "sampler": sampler,
+        "scenes": len(index),
+        "naive_cpu": naive_cpu,
+        "naive_render_cpu": naive_render,
+        "modes": {},
+    }
     for name, m in modes.items():
         idx = load_index(m["out"])
         agree = sum(bool(s) == naive_labels[i] for i, s in zip(idx["scene_id"], idx["stable"]))
@@ -119,7 +127,11 @@ def project(per_group: int, seed: int, work: Path, workers: int = 2) -> dict[str
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--per-group", type=int, default=4, help="candidates per group (the issue: 4)")
-    p.add_argument("--samplers", default=",".join(SAMPLERS))
+    p.add_argument(
+        "--samplers",
+        default=",".join(s for s in SAMPLERS if s != "cubes"),
+        help="the paper family's samplers (the cube family's groups are not the paper's 16)",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument(
         "--project", type=int, default=0, help="candidates per group for the paper-scale projection"

@@ -82,7 +82,7 @@ def _corners(scene: Scene) -> np.ndarray:
 
 def _ndc(points: np.ndarray, view: list[float], proj: list[float]) -> np.ndarray:
     m = np.array(proj).reshape(4, 4).T @ np.array(view).reshape(4, 4).T
-    h = np.c_[points, np.ones(len(points))] @ m.T
+    h = np.column_stack([points, np.ones(len(points))]) @ m.T
     return h[:, :3] / h[:, 3:4]
 
 
@@ -120,4 +120,4 @@ def matrices(scene: Scene, camera: Camera = Camera()) -> tuple[list[float], list
 def to_pixels(points: np.ndarray, size: int, view: list[float], proj: list[float]) -> np.ndarray:
     """World points (k x 3) as (column, row) pixel coordinates of a ``size`` px picture."""
     ndc = _ndc(np.asarray(points, dtype=float), view, proj)
-    return np.c_[(ndc[:, 0] + 1) / 2 * size, (1 - ndc[:, 1]) / 2 * size]
+    return np.column_stack([(ndc[:, 0] + 1) / 2 * size, (1 - ndc[:, 1]) / 2 * size])

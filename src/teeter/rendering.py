@@ -340,7 +340,7 @@ def render(
     on_block = mask >= 0
     if not cloth:
         distance = _eye_distance(np.asarray(depth, dtype=np.float64).reshape(size, size))
-        near = _nearest(frame or scene, view)
+        near = _nearest(lo, hi, view)
         fade = np.clip(DEPTH_FADE * (distance - near), 0.0, MAX_FADE)
         rgb[on_block] *= (1.0 - fade[on_block])[:, None]
     shadow = _shadow_mask(scene, size, view, proj, light) & (seg == ground)
@@ -371,10 +371,9 @@ def _eye_distance(depth: np.ndarray) -> np.ndarray:
     return FAR * NEAR / (FAR - (FAR - NEAR) * depth)
 
 
-def _nearest(scene: Scene, view: list[float]) -> float:
-    """View-axis distance of the scene's nearest bounding-box corner (m)."""
+def _nearest(lo: np.ndarray, hi: np.ndarray, view: list[float]) -> float:
+    """View-axis distance of the nearest corner of the bounding box ``lo``..``hi`` (m)."""
     m = np.array(view).reshape(4, 4).T
-    lo, hi = scene.bounds()
     pts = np.array([[x, y, z, 1.0] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
     return float((-(pts @ m.T)[:, 2]).min())
 

@@ -43,6 +43,10 @@ class SceneError(TeeterError, ValueError):
     """A scene that is malformed or physically impossible at t = 0; the message names the block."""
 
 
+_CORNER_SIGNS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+"""The signs of a box's 8 corners about its centre, in :meth:`Block.corners`' order."""
+
+
 @dataclass(frozen=True)
 class Block:
     size: tuple[float, float, float]
@@ -65,8 +69,7 @@ class Block:
     def corners(self) -> np.ndarray:
         """The 8 corners in the world frame, shape (8, 3)."""
         half = np.asarray(self.size) / 2
-        signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
-        return np.asarray(self.position) + (signs * half) @ self.rotation().T
+        return np.asarray(self.position) + (_CORNER_SIGNS * half) @ self.rotation().T
 
     @property
     def volume(self) -> float:
