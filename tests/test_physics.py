@@ -249,3 +249,21 @@ def test_mujoco_refuses_settings_it_cannot_honour_wherever_it_is_called(params, 
     with pytest.raises(EngineError, match=message):
         check_config(GenerateConfig(engine="mujoco", physics=params))
     assert simulate(stack([0.0]), params).stable, "Bullet honours both"
+
+
+def test_row_norms_are_numpys_norms_bit_for_bit():
+    from teeter.physics import row_norms
+
+    rng = np.random.default_rng(3)
+    for a in (rng.normal(size=(14, 3)), rng.normal(size=(10, 6))[:, 3:], 1e-9 * rng.normal(size=(4, 3))):
+        assert np.array_equal(row_norms(a), np.linalg.norm(a, axis=1))
+
+
+def test_the_record_is_asdict_and_shares_no_list_with_the_result(engine):
+    from dataclasses import asdict
+
+    result = simulate(stack([0.0, 0.45]), engine=engine)
+    record = result.to_dict()
+    assert not result.stable and record == {**asdict(result), "n_moved": result.n_moved}
+    record["final_positions"][0][0] = record["first_exceeded"][1] = 99.0
+    assert result.final_positions[0][0] != 99.0 and result.first_exceeded[1] != 99.0

@@ -214,3 +214,19 @@ def test_simulate_json_is_strict_json(tmp_path):
     assert result.returncode == 0, result.stderr
     out = json.loads(result.stdout, parse_constant=lambda c: pytest.fail(f"{c} is not JSON"))
     assert out["stable"] is True
+
+
+def test_a_scenes_record_lists_every_set_field_of_its_blocks_as_floats():
+    from dataclasses import asdict
+
+    scene = Scene(
+        [Block((0.2, 0.2, 0.6), (0, 0, 0.3)), Block((1, 1, 1), (0, 0, 1.1), (0, 0, 0, 1), (0.5, 0.25, 1))],
+        {"group": "x"},
+    )
+    blocks = [
+        {k: [float(v) for v in vals] for k, vals in asdict(b).items() if vals is not None}
+        for b in scene.blocks
+    ]
+    assert scene.to_dict() == {"blocks": blocks, "meta": {"group": "x"}}
+    assert list(scene.to_dict()["blocks"][1]) == ["size", "position", "orientation", "color"]
+    assert all(type(v) is float for b in scene.to_dict()["blocks"] for vals in b.values() for v in vals)
