@@ -208,7 +208,8 @@ class _RenderClient:
 
 
 RESET_EVERY = 1000
-"""Pictures between resets of the kept render client (a reset costs about one texture load)."""
+"""Pictures between resets of the kept render client: without them, what pybullet keeps of a
+picture's removed bodies (about 23 KB for 14 blocks) adds up; a reset costs two texture loads."""
 _held = threading.local()
 
 
@@ -327,10 +328,10 @@ def render(
             lightSpecularCoeff=SPECULAR,
             physicsClientId=cid,
         )
+        client.clear([ground, *bodies])
     except BaseException:
         client.drop()
         raise
-    client.clear([ground, *bodies])
     rgba = np.asarray(rgba, dtype=np.uint8).reshape(size, size, 4)
     seg = np.asarray(seg, dtype=np.int64).reshape(size, size)
     mask = np.full(seg.shape, -1, dtype=np.int16)
