@@ -124,9 +124,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, required=True, help="JSON lines, one per tower (appended: resumes)")
     p.add_argument("--json", type=Path, default=None, help="the summary")
     p.add_argument("--report-only", action="store_true", help="summarise --out without labelling more")
+    p.add_argument(
+        "--held-out",
+        type=int,
+        default=0,
+        help="also report the towers outside measure_mujoco.py's pool of this size (settings chosen there)",
+    )
     args = p.parse_args(argv)
     index = pd.read_parquet(
-        args.data / "index.parquet", columns=["scene_id", "group", "stable", "margin", "scene"]
+        args.data / "index.parquet", columns=["scene_id", "group", "split", "stable", "margin", "scene"]
     )
     order = index.iloc[np.random.default_rng(0).permutation(len(index))]
     if args.limit:
@@ -160,12 +166,28 @@ def main(argv: list[str] | None = None) -> int:
         "versions": versions("pybullet", "mujoco"),
         **summarise(done, index),
     }
+    if args.held_out:
+        from measure_mujoco import dev_pool
+
+        pool = dev_pool(index, args.held_out)
+        rest = summarise(done[~done["scene_id"].isin(pool)], index)
+        out["held_out"] = {
+            "pool": args.held_out,
+            **{k: rest[k] for k in ("towers", "agree", "agree_early_exit", "fell_after_stable_exit")},
+        }
     print(
         f"{out['towers']} towers: {out['agree']} agree ({100 * out['agree'] / out['towers']:.2f}%), with the "
         f"early exit {out['agree_early_exit']}; {out['fell_after_stable_exit']} fell after the stable "
         "rule fired; "
         f"{out['cpu_seconds']:.0f} CPU-s ({out['cpu_seconds_early_exit']:.0f} with the early exit)\n"
     )
+    if args.held_out:
+        h = out["held_out"]
+        print(
+            f"outside the pool of {h['pool']} where the settings were chosen: {h['towers']} towers, "
+            f"{h['agree']} agree ({100 * h['agree'] / h['towers']:.2f}%), "
+            f"with the early exit {h['agree_early_exit']}\n"
+        )
     for key in ("group", "bin"):
         print(f"| {key} | towers | Bullet stable | agree | with early exit | ms per tower, early exit |")
         print("|---|---:|---:|---:|---:|---:|")

@@ -25,8 +25,24 @@ import pandas as pd
 
 from teeter import versions
 from teeter._mujoco import MujocoWorld
-from teeter.physics import CHECK_EVERY, GRAVITY, MUJOCO, PhysicsParams, run_world
+from teeter.physics import CHECK_EVERY, GRAVITY, MujocoSettings, PhysicsParams, run_world
 from teeter.scenes import scene_from_dict
+
+FIRST = MujocoSettings(timeconst=0.02, dampratio=1.0, edge_inset=0.0)
+"""The settings of the first sweep (MuJoCo's contact defaults): every row changes these."""
+
+
+def second(**change: Any) -> tuple[str, dict[str, Any], int]:
+    """A row of the second sweep, named by what it changes (1 ms steps)."""
+    shown = {
+        "edge_inset": lambda v: f"edges {1000 * v:g} mm in",
+        "noslip_iterations": lambda v: f"noslip {v}",
+        "cone": lambda v: f"{v} cone",
+        "solimp": lambda v: f"solimp {v[0]:g} {v[1]:g}",
+    }
+    name = ", ".join(shown.get(k, lambda v, k=k: f"{k} {v:g}")(v) for k, v in change.items())
+    return name, change, 1000
+
 
 SWEEP: list[tuple[str, dict[str, Any], int]] = [
     ("timeconst 0.02: MuJoCo's default, teeter's", {"timeconst": 0.02}, 1000),
@@ -43,6 +59,41 @@ SWEEP: list[tuple[str, dict[str, Any], int]] = [
     ("timeconst 0.01, noslip 10", {"timeconst": 0.01, "noslip_iterations": 10}, 1000),
     ("timeconst 0.004, noslip 10", {"timeconst": 0.004, "noslip_iterations": 10}, 1000),
     ("timeconst 0.02, impratio 10", {"timeconst": 0.02, "impratio": 10.0}, 1000),
+    # the second sweep (docs/physics.md#the-second-sweep-damping-and-the-edge), rows 14-37
+    *(
+        second(**row)
+        for row in (
+            {"solimp": (0.99, 0.999, 0.001, 0.5, 2.0)},
+            {"solimp": (0.95, 0.99, 0.001, 0.5, 2.0)},
+            {"cone": "elliptic", "impratio": 10.0},
+            {"dampratio": 2.0},
+            {"dampratio": 2.0, "noslip_iterations": 10},
+            {"timeconst": 0.003, "dampratio": 3.0},
+            {"timeconst": 0.01},
+            {"timeconst": 0.01, "dampratio": 1.25},
+            {"timeconst": 0.01, "dampratio": 1.5},
+            {"timeconst": 0.01, "dampratio": 2.0},
+            {"timeconst": 0.0075, "dampratio": 1.5},
+            {"timeconst": 0.015, "dampratio": 1.5},
+            {"edge_inset": 0.0005},
+            {"timeconst": 0.0075, "dampratio": 1.5, "edge_inset": 0.00025},
+            {"timeconst": 0.0075, "dampratio": 1.5, "edge_inset": 0.0005},
+            {"timeconst": 0.0075, "dampratio": 1.5, "edge_inset": 0.00075},
+            {"timeconst": 0.005, "dampratio": 1.5, "edge_inset": 0.00025},
+            {"timeconst": 0.005, "dampratio": 1.5, "edge_inset": 0.0005},
+            {"timeconst": 0.01, "dampratio": 1.5, "edge_inset": 0.00025},
+            {"timeconst": 0.0075, "dampratio": 2.0, "edge_inset": 0.00025},
+            {"timeconst": 0.0075, "dampratio": 1.25, "edge_inset": 0.00025},
+            {
+                "timeconst": 0.0075,
+                "dampratio": 1.5,
+                "edge_inset": 0.00025,
+                "solimp": (0.95, 0.99, 0.001, 0.5, 2.0),
+            },
+            {"timeconst": 0.0075, "dampratio": 1.5, "edge_inset": 0.00025, "noslip_iterations": 5},
+            {"timeconst": 0.006, "dampratio": 1.5, "edge_inset": 0.0004},
+        )
+    ),
 ]
 
 
@@ -55,6 +106,34 @@ def pick(index: pd.DataFrame, near: int, far: int, edge: float, seed: int) -> pd
         rest = g[~(g["margin"].abs() < edge)]
         parts.append(close.iloc[rng.permutation(len(close))[:near]].assign(stratum="near"))
         parts.append(rest.iloc[rng.permutation(len(rest))[:far]].assign(stratum="far"))
+    return pd.concat(parts, ignore_index=True)
+
+
+def dev_pool(index: pd.DataFrame, size: int, seed: int = 16) -> set[str]:
+    """The scene ids of ``size`` towers of the train split in a seeded order: the pool a sweep
+    chooses settings on, so that the rest of the dataset stays unseen (agree_engines.py
+    ``--held-out``)."""
+    train = index[index["split"] == "train"].sort_values("scene_id")
+    return set(train["scene_id"].iloc[np.random.default_rng(seed).permutation(len(train))[:size]])
+
+
+def pick_bins(index: pd.DataFrame, bins: str, seed: int, disagreed: set[str]) -> pd.DataFrame:
+    """Every tower of ``disagreed`` (stratum 'disagreed') and, of the others, per |margin| bin
+    ``UPPER:COUNT`` (mm; COUNT 'all' or a number drawn at random), each with the weight that
+    projects the bin's count back to the whole of ``index``."""
+    rng = np.random.default_rng(seed)
+    parts = [index[index["scene_id"].isin(disagreed)].assign(stratum="disagreed", weight=1.0)]
+    rest = index[~index["scene_id"].isin(disagreed)]
+    edge = rest["margin"].abs()
+    lower = 0.0
+    for spec in bins.split(","):
+        upper_s, count = spec.split(":")
+        upper = float(upper_s)
+        s = rest[(edge >= lower) & (edge < upper)]
+        k = len(s) if count == "all" else min(int(count), len(s))
+        name = f"{lower:g}-{upper:g} mm"
+        parts.append(s.iloc[rng.permutation(len(s))[:k]].assign(stratum=name, weight=len(s) / max(k, 1)))
+        lower = upper
     return pd.concat(parts, ignore_index=True)
 
 
@@ -102,16 +181,35 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="agree_engines.py summary JSON: add its disagreements (stratum 'disagreed')",
     )
+    p.add_argument(
+        "--pool",
+        type=int,
+        default=0,
+        help="choose within this many towers of the train split (dev_pool), drawn per --bins",
+    )
+    p.add_argument("--pool-seed", type=int, default=16)
+    p.add_argument(
+        "--bins",
+        default="5:all,20:100,inf:100",
+        help="with --pool: per |margin| bin UPPER:COUNT (mm), beside every --also disagreement",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--only", default=None, help="comma-separated sweep rows to run (0-based)")
     p.add_argument("--json", type=Path, default=None)
     args = p.parse_args(argv)
     if args.data is not None:
         index = pd.read_parquet(
-            args.data / "index.parquet", columns=["scene_id", "group", "stable", "margin", "scene"]
+            args.data / "index.parquet", columns=["scene_id", "group", "split", "stable", "margin", "scene"]
         )
-        towers = pick(index, args.near, args.far, args.edge, args.seed)
-        if args.also is not None:
+        if args.pool:
+            index = index[index["scene_id"].isin(dev_pool(index, args.pool, args.pool_seed))]
+            ids = set()
+            if args.also is not None:
+                ids = {d["scene_id"] for d in json.loads(args.also.read_text())["disagreements"]}
+            towers = pick_bins(index, args.bins, args.seed, ids)
+        else:
+            towers = pick(index, args.near, args.far, args.edge, args.seed)
+        if args.also is not None and not args.pool:
             ids = {d["scene_id"] for d in json.loads(args.also.read_text())["disagreements"]}
             extra = index[index["scene_id"].isin(ids - set(towers["scene_id"]))].assign(stratum="disagreed")
             towers = pd.concat([towers, extra], ignore_index=True)
@@ -123,7 +221,7 @@ def main(argv: list[str] | None = None) -> int:
     for k, (name, change, hz) in enumerate(SWEEP):
         if only is not None and k not in only:
             continue
-        settings = replace(MUJOCO, **change)
+        settings = replace(FIRST, **change)
         params = PhysicsParams(hz=hz)
         labels, cpu = [], 0.0
         for scene in scenes:
@@ -145,12 +243,19 @@ def main(argv: list[str] | None = None) -> int:
             "agree_disagreed": int(agree[towers["stratum"] == "disagreed"].sum()),
             "disagreed": int((towers["stratum"] == "disagreed").sum()),
             "cpu_ms_per_tower": 1000 * cpu / len(scenes),
+            "by_stratum": {
+                k: {"towers": int(len(g)), "agree": int(agree[g.index].sum())}
+                for k, g in towers.groupby("stratum", sort=False)
+            },
             "disagree": [
                 {"scene_id": s, "bullet_stable": bool(b), "margin_mm": round(float(m), 2)}
                 for s, b, m, ok in zip(towers["scene_id"], towers["stable"], towers["margin"], agree)
                 if not ok
             ],
         }
+        if "weight" in towers:
+            row["projected_disagreements"] = round(float((towers["weight"] * ~agree).sum()), 1)
+            row["pool"] = round(float(towers["weight"].sum()))
         rows.append(row)
         print(json.dumps({k: v for k, v in row.items() if k != "disagree"}), file=sys.stderr)
     print(
@@ -165,6 +270,18 @@ def main(argv: list[str] | None = None) -> int:
             f"| {r['setting']} | {r['agree']}/{r['towers']} | {r['agree_near']}/{r['near']} | "
             f"{r['agree_far']}/{r['far']} | {r['cpu_ms_per_tower']:.0f} | {worst} |"
         )
+    if args.pool:
+        print(
+            "\n| setting | disagreements now agreeing | agreeing towers now disagreeing "
+            "| projected disagreements on the pool | CPU ms per tower |\n|---|---:|---:|---:|---:|"
+        )
+        for r in rows:
+            drawn = r["towers"] - r["disagreed"]
+            now = drawn - (r["agree"] - r["agree_disagreed"])
+            print(
+                f"| {r['setting']} | {r['agree_disagreed']}/{r['disagreed']} | {now}/{drawn} "
+                f"| {r['projected_disagreements']:g} of {r['pool']} | {r['cpu_ms_per_tower']:.0f} |"
+            )
     if args.json:
         out = {"command": " ".join(["python", "benchmarks/measure_mujoco.py", *(argv or sys.argv[1:])])}
         out |= {"versions": versions("mujoco", "pybullet"), "rows": rows}

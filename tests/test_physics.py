@@ -146,6 +146,42 @@ def test_counterweight_saves_a_cantilever(engine):
     assert simulate(Scene([support, beam, weight]), engine=engine).stable
 
 
+@pytest.mark.parametrize("inside, stands", [(0.0005, True), (-0.0001, False)])
+def test_a_top_plank_half_a_millimetre_inside_the_edge_stands_and_just_beyond_falls(inside, stands, engine):
+    assert simulate(stack([0.0, 0.3 - inside]), engine=engine).stable is stands
+
+
+def test_mujocos_support_edges_sit_a_quarter_millimetre_inside_bullets():
+    # MujocoSettings.edge_inset: a plank 0.1 mm inside the edge stands in statics and in Bullet,
+    # and falls in MuJoCo, whose collision boxes are 0.25 mm narrower on each side
+    pytest.importorskip("mujoco")
+    knife = stack([0.0, 0.2999])
+    assert simulate(knife, engine="bullet").stable
+    assert not simulate(knife, engine="mujoco").stable
+
+
+def test_the_edge_inset_narrows_only_the_horizontal_sides_and_keeps_mass_and_inertia():
+    mujoco = pytest.importorskip("mujoco")
+    from dataclasses import replace
+
+    from teeter._mujoco import mjcf
+    from teeter.physics import GRAVITY, MUJOCO
+
+    lying, upright = plank(0.0, 0), Block(UNI, (0.0, 0.0, 0.5))
+    plain, inset = (
+        mujoco.MjModel.from_xml_string(
+            mjcf(Scene([lying, upright]), PhysicsParams(), replace(MUJOCO, edge_inset=i), GRAVITY)
+        )
+        for i in (0.0, 0.001)
+    )
+    assert np.allclose(inset.body_mass, plain.body_mass)
+    assert np.allclose(inset.body_inertia, plain.body_inertia)
+    assert plain.body_mass[1] == pytest.approx(600 * 0.2 * 0.2 * 0.6)
+    # the lying plank's local x axis is vertical, the upright block's local z
+    assert np.allclose(plain.geom_size[1:], [[0.1, 0.1, 0.3], [0.1, 0.1, 0.3]])
+    assert np.allclose(inset.geom_size[1:], [[0.1, 0.099, 0.299], [0.099, 0.099, 0.3]])
+
+
 def test_label_only_run_gives_the_full_runs_label_and_stops_early_on_falls():
     falls = stack([0.0, 0.4, 0.7])
     full, quick = simulate(falls), simulate(falls, label_only=True)

@@ -18,7 +18,7 @@ from .errors import TeeterError
 
 if TYPE_CHECKING:
     from .physics import MujocoSettings, PhysicsParams
-    from .scenes import Scene
+    from .scenes import Block, Scene
 
 INSTALL = "python3 -m pip install 'mujoco>=3.1' (or teeter's extra: python3 -m pip install -e '.[mujoco]')"
 
@@ -47,12 +47,30 @@ def _f(x: float) -> str:
     return repr(float(x))
 
 
+def _box(block: Block, density: float, inset: float) -> str:
+    """The block's geom; with ``inset`` > 0 its two horizontal half-extents are ``inset`` smaller
+    (every support edge moves inward by ``inset``) while the mass and inertia stay those of the
+    full block (an explicit inertial)."""
+    if not inset:
+        return f'<geom type="box" size="{" ".join(_f(s / 2) for s in block.size)}"/>'
+    up = int(np.argmax(np.abs(block.rotation()[2])))
+    half = [s / 2 if k == up else s / 2 - inset for k, s in enumerate(block.size)]
+    mass = density * block.volume
+    sq = [s * s for s in block.size]
+    inertia = [mass * (sq[(k + 1) % 3] + sq[(k + 2) % 3]) / 12 for k in range(3)]
+    return (
+        f'<inertial pos="0 0 0" mass="{_f(mass)}" diaginertia="{" ".join(_f(v) for v in inertia)}"/>'
+        f'<geom type="box" size="{" ".join(_f(v) for v in half)}"/>'
+    )
+
+
 def mjcf(scene: Scene, params: PhysicsParams, settings: MujocoSettings, gravity: float) -> str:
     """The MJCF model of ``scene``: what MuJoCo is given (exact decimal reprs of every number)."""
     mu = params.friction**2
     geom = (
         f'<geom friction="{_f(mu)} 0 0" condim="3" solref="{_f(settings.timeconst)} '
-        f'{_f(settings.dampratio)}" density="{_f(params.density)}"/>'
+        f'{_f(settings.dampratio)}" solimp="{" ".join(_f(v) for v in settings.solimp)}" '
+        f'density="{_f(params.density)}"/>'
     )
     option = (
         f'<option timestep="{_f(1.0 / params.hz)}" gravity="0 0 {_f(-gravity)}" cone="{settings.cone}" '
@@ -63,10 +81,9 @@ def mjcf(scene: Scene, params: PhysicsParams, settings: MujocoSettings, gravity:
     bodies = []
     for b in scene.blocks:
         qx, qy, qz, qw = b.orientation
-        half = " ".join(_f(s / 2) for s in b.size)
         bodies.append(
             f'<body pos="{" ".join(_f(v) for v in b.position)}" quat="{_f(qw)} {_f(qx)} {_f(qy)} {_f(qz)}">'
-            f'<freejoint/><geom type="box" size="{half}"/></body>'
+            f"<freejoint/>{_box(b, params.density, settings.edge_inset)}</body>"
         )
     return (
         f'<mujoco><compiler angle="radian"/>{option}<default>{geom}</default><worldbody>'

@@ -69,24 +69,33 @@ class PhysicsParams:
 
 STABLE_WINDOW = {"bullet": 1.0, "mujoco": 0.5}
 """Seconds each engine's towers must stay still before the early exit calls them stable: in the
-sweep no falling tower stayed still for longer than 0.63 s (Bullet) and 0.29 s (MuJoCo) before it fell."""
+sweeps no falling tower stayed still for longer than 0.63 s (Bullet) and 0.34 s (MuJoCo at
+:class:`MujocoSettings`) before it fell."""
 
 
 @dataclass(frozen=True)
 class MujocoSettings:
     """MuJoCo's contact and solver settings for teeter's towers (docs/physics.md#the-mujoco-engine)."""
 
-    timeconst: float = 0.02
-    """solref time constant (s), MuJoCo's default: it agreed with Bullet as well as or better than
-    the stiffer 0.01, 0.004 and 0.002 in the sweep (docs/physics.md#the-mujoco-engine)."""
-    dampratio: float = 1.0
+    timeconst: float = 0.0075
+    """solref time constant (s): stiffer than MuJoCo's 0.02, whose soft contacts let the upper
+    blocks of tall towers creep off (docs/physics.md#the-second-sweep-damping-and-the-edge)."""
+    dampratio: float = 1.5
+    """solref damping ratio: overdamped contacts keep their contact points from flickering, the
+    ratchet behind most of the creep."""
     cone: str = "pyramidal"
     solver: str = "Newton"
     iterations: int = 100
     integrator: str = "Euler"
     impratio: float = 1.0
     noslip_iterations: int = 0
-    """MuJoCo's post-solve friction pass: removes the slow creep of its soft friction."""
+    """MuJoCo's post-solve friction pass (0: off; it doubles the step's cost)."""
+    solimp: tuple[float, float, float, float, float] = (0.9, 0.95, 0.001, 0.5, 2.0)
+    """Contact impedance (d0, d_width, width, midpoint, power), MuJoCo's default."""
+    edge_inset: float = 0.00025
+    """How much narrower (m) each block's collision box is than the block on each horizontal
+    side, its mass and inertia staying the full block's: every support edge moves 0.25 mm inward,
+    like Bullet's, which lets towers fall that stand by a fraction of a millimetre."""
 
 
 MUJOCO = MujocoSettings()
