@@ -7,7 +7,8 @@ its margin, and the CPU time. Each run is stepped with the fall exit (a block be
 the early exit's stable rule is watched as it runs: the label the ``--early-exit`` run gives
 (stable at the moment the rule fires, else the run's label) and the CPU time it would have
 taken, up to that moment, are recorded too, and a tower that the rule stops but that falls later
-is counted. One line per tower goes to ``--out`` (JSON lines, appended, so a killed run resumes).
+is counted; so is, for every tower that falls, the longest stretch it stood still (the rule's
+bound and speed) before it fell: a window longer than the longest of them was never wrong. One line per tower goes to ``--out`` (JSON lines, appended, so a killed run resumes).
 
     nice -n 15 python benchmarks/agree_engines.py --data /tmp/ps/data --out /tmp/agree.jsonl \\
         --json docs/results/agreement-mujoco-paper-size-cpu.json
@@ -47,7 +48,7 @@ def label(engine: str, scene_json: str, params: PhysicsParams) -> dict[str, Any]
     world = open_world(engine, scene, params)
     p0 = np.array([b.position for b in scene.blocks])
     window = int(round(stable_window(params, engine) * params.hz / CHECK_EVERY))
-    calm, fired, cpu_early, fell_at = 0, None, None, None
+    calm, longest, fired, cpu_early, fell_at = 0, 0, None, None, None
     try:
         for chunk in range(1, int(round(DURATION * HZ / CHECK_EVERY)) + 1):
             world.advance()
@@ -55,11 +56,11 @@ def label(engine: str, scene_json: str, params: PhysicsParams) -> dict[str, Any]
             if (disp > params.tau).any():
                 fell_at = round(chunk * CHECK_EVERY / HZ, 3)
                 break
-            if fired is None:
-                still = disp.max() <= params.stable_bound and world.speeds().max() <= params.stable_speed
-                calm = calm + 1 if still else 0
-                if calm >= window:
-                    fired, cpu_early = round(chunk * CHECK_EVERY / HZ, 3), time.process_time() - t0
+            still = disp.max() <= params.stable_bound and world.speeds().max() <= params.stable_speed
+            calm = calm + 1 if still else 0
+            longest = max(longest, calm)
+            if fired is None and calm >= window:
+                fired, cpu_early = round(chunk * CHECK_EVERY / HZ, 3), time.process_time() - t0
     finally:
         world.close()
     cpu = time.process_time() - t0
@@ -69,9 +70,18 @@ def label(engine: str, scene_json: str, params: PhysicsParams) -> dict[str, Any]
         "stable_exit_at": fired,
         "early_stable": fired is not None or fell_at is None,
         "fell_after_stable_exit": fired is not None and fell_at is not None,
+        "still_before_fall": None if fell_at is None else round(longest * CHECK_EVERY / HZ, 3),
         "cpu": round(cpu, 5),
         "cpu_early": round(cpu_early if cpu_early is not None else cpu, 5),
     }
+
+
+def _longest_still(d: pd.DataFrame) -> dict[str, Any] | None:
+    """The falling tower that stood still (the stable rule's bound and speed) longest before it fell."""
+    if "still_before_fall" not in d or d["still_before_fall"].isna().all():
+        return None
+    worst = d.loc[d["still_before_fall"].idxmax()]
+    return {"scene_id": worst["scene_id"], "seconds": float(worst["still_before_fall"])}
 
 
 def summarise(done: pd.DataFrame, index: pd.DataFrame) -> dict[str, Any]:
@@ -84,6 +94,7 @@ def summarise(done: pd.DataFrame, index: pd.DataFrame) -> dict[str, Any]:
         "agree": int(d["agree"].sum()),
         "agree_early_exit": int(d["agree_early"].sum()),
         "fell_after_stable_exit": int(d["fell_after_stable_exit"].sum()),
+        "longest_still_before_fall": _longest_still(d),
         "cpu_seconds": round(float(d["cpu"].sum()), 1),
         "cpu_seconds_early_exit": round(float(d["cpu_early"].sum()), 1),
     }
@@ -181,6 +192,9 @@ def main(argv: list[str] | None = None) -> int:
         "rule fired; "
         f"{out['cpu_seconds']:.0f} CPU-s ({out['cpu_seconds_early_exit']:.0f} with the early exit)\n"
     )
+    if out["longest_still_before_fall"]:
+        w = out["longest_still_before_fall"]
+        print(f"longest still stretch before a fall: {w['seconds']} s ({w['scene_id']})\n")
     if args.held_out:
         h = out["held_out"]
         print(

@@ -39,7 +39,15 @@ WINDOWS = (0.1, 0.2, 0.3, 0.5, 0.75, 1.0)
 DT = CHECK_EVERY / HZ
 
 
-def towers(per_group: int, seed: int, data: Path | None, near: int) -> list[tuple[str, str, Scene]]:
+def towers(
+    per_group: int,
+    seed: int,
+    data: Path | None,
+    near: int,
+    near_offset: float = 0.0,
+    late_falls: Path | None = None,
+    late_after: float = 0.3,
+) -> list[tuple[str, str, Scene]]:
     out = []
     for sampler in SAMPLERS:
         for g in GROUPS:
@@ -50,7 +58,7 @@ def towers(per_group: int, seed: int, data: Path | None, near: int) -> list[tupl
         import pandas as pd
 
         index = pd.read_parquet(data / "index.parquet", columns=["scene_id", "group", "margin", "scene"])
-        index = index.assign(edge=index["margin"].abs()).sort_values(["group", "edge"])
+        index = index.assign(edge=(index["margin"] - near_offset).abs()).sort_values(["group", "edge"])
         for _, r in index.groupby("group").head(near).iterrows():
             out.append(
                 (
@@ -58,6 +66,16 @@ def towers(per_group: int, seed: int, data: Path | None, near: int) -> list[tupl
                     r["scene_id"],
                     scene_from_dict(json.loads(r["scene"]), check=False),
                 )
+            )
+    if data is not None and late_falls is not None:
+        import pandas as pd
+
+        runs = [json.loads(line) for line in late_falls.read_text().splitlines() if line.endswith("}")]
+        late = {r["scene_id"] for r in runs if r["fell_at"] is not None and r["fell_at"] > late_after}
+        index = pd.read_parquet(data / "index.parquet", columns=["scene_id", "scene"])
+        for r in index[index["scene_id"].isin(late)].itertuples():
+            out.append(
+                (f"late falls ({data.name})", r.scene_id, scene_from_dict(json.loads(r.scene), check=False))
             )
     return out
 
@@ -140,10 +158,25 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--data", type=Path, default=None, help="labelled dataset for near-edge towers")
     p.add_argument("--near", type=int, default=10, help="near-edge towers per group from --data")
+    p.add_argument(
+        "--near-offset",
+        type=float,
+        default=0.0,
+        help="pick the near-edge towers closest to this margin (mm) instead of 0: an engine's own edge",
+    )
+    p.add_argument(
+        "--late-falls",
+        type=Path,
+        default=None,
+        help="agree_engines.py --out file: add every tower of --data it saw fall after --late-after s",
+    )
+    p.add_argument("--late-after", type=float, default=0.3)
     p.add_argument("--engines", default="bullet,mujoco")
     p.add_argument("--json", type=Path, default=None)
     args = p.parse_args(argv)
-    scenes = towers(args.per_group, args.seed, args.data, args.near)
+    scenes = towers(
+        args.per_group, args.seed, args.data, args.near, args.near_offset, args.late_falls, args.late_after
+    )
     result: dict[str, Any] = {
         "command": " ".join(["python", "benchmarks/measure_early_exit.py", *(argv or sys.argv[1:])]),
         "versions": versions("pybullet", "mujoco"),

@@ -67,10 +67,10 @@ class PhysicsParams:
     stable_speed: float = 0.002
 
 
-STABLE_WINDOW = {"bullet": 1.0, "mujoco": 0.5}
-"""Seconds each engine's towers must stay still before the early exit calls them stable: in the
-sweeps no falling tower stayed still for longer than 0.63 s (Bullet) and 0.34 s (MuJoCo at
-:class:`MujocoSettings`) before it fell."""
+STABLE_WINDOW = {"bullet": 1.0, "mujoco": 1.0}
+"""Seconds each engine's towers must stay still before the early exit calls them stable: no
+falling tower stayed still for longer than 0.63 s (Bullet, its sweep) and 0.77 s (MuJoCo at
+:class:`MujocoSettings`, its sweep and every late fall of the paper-size dataset) before it fell."""
 
 
 @dataclass(frozen=True)
