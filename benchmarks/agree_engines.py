@@ -8,7 +8,8 @@ the early exit's stable rule is watched as it runs: the label the ``--early-exit
 (stable at the moment the rule fires, else the run's label) and the CPU time it would have
 taken, up to that moment, are recorded too, and a tower that the rule stops but that falls later
 is counted; so is, for every tower that falls, the longest stretch it stood still (the rule's
-bound and speed) before it fell: a window longer than the longest of them was never wrong. One line per tower goes to ``--out`` (JSON lines, appended, so a killed run resumes).
+bound and speed) before it fell: a window longer than the longest of them was never wrong. One
+line per tower goes to ``--out`` (JSON lines, appended, so a killed run resumes).
 
     nice -n 15 python benchmarks/agree_engines.py --data /tmp/ps/data --out /tmp/agree.jsonl \\
         --json docs/results/agreement-mujoco-paper-size-cpu.json

@@ -59,7 +59,7 @@ SWEEP: list[tuple[str, dict[str, Any], int]] = [
     ("timeconst 0.01, noslip 10", {"timeconst": 0.01, "noslip_iterations": 10}, 1000),
     ("timeconst 0.004, noslip 10", {"timeconst": 0.004, "noslip_iterations": 10}, 1000),
     ("timeconst 0.02, impratio 10", {"timeconst": 0.02, "impratio": 10.0}, 1000),
-    # the second sweep (docs/physics.md#the-second-sweep-damping-and-the-edge), rows 14-37
+    # the second sweep (docs/physics.md#the-second-sweep-damping-and-the-edge), rows 14-38
     *(
         second(**row)
         for row in (
@@ -92,6 +92,7 @@ SWEEP: list[tuple[str, dict[str, Any], int]] = [
             },
             {"timeconst": 0.0075, "dampratio": 1.5, "edge_inset": 0.00025, "noslip_iterations": 5},
             {"timeconst": 0.006, "dampratio": 1.5, "edge_inset": 0.0004},
+            {"dampratio": 1.5, "noslip_iterations": 10},
         )
     ),
 ]
