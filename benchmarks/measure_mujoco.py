@@ -8,6 +8,11 @@ margins of the towers where they disagree, and MuJoCo's CPU time.
 
     nice -n 15 python benchmarks/measure_mujoco.py --data /tmp/ps/data --near 10 --far 10 \\
         --json docs/results/mujoco-settings-cpu.json
+
+With ``--pool N`` it draws only from N towers of the dataset's train split (:func:`dev_pool`), so
+that settings are chosen there and the rest of the dataset stays unseen: every disagreement of
+``--also`` in the pool and, per |margin| bin of ``--bins``, all or a random number of the others,
+weighted so that each row also projects its disagreements back to the whole pool.
 """
 
 from __future__ import annotations
@@ -45,7 +50,7 @@ def second(**change: Any) -> tuple[str, dict[str, Any], int]:
 
 
 SWEEP: list[tuple[str, dict[str, Any], int]] = [
-    ("timeconst 0.02: MuJoCo's default, teeter's", {"timeconst": 0.02}, 1000),
+    ("timeconst 0.02: MuJoCo's default, the first settings", {"timeconst": 0.02}, 1000),
     ("timeconst 0.01", {"timeconst": 0.01}, 1000),
     ("timeconst 0.004 (the issue's)", {"timeconst": 0.004}, 1000),
     ("timeconst 0.002", {"timeconst": 0.002}, 1000),
