@@ -8,8 +8,10 @@ the early exit's stable rule is watched as it runs: the label the ``--early-exit
 (stable at the moment the rule fires, else the run's label) and the CPU time it would have
 taken, up to that moment, are recorded too, and a tower that the rule stops but that falls later
 is counted; so is, for every tower that falls, the longest stretch it stood still (the rule's
-bound and speed) before it fell: a window longer than the longest of them was never wrong. One
-line per tower goes to ``--out`` (JSON lines, appended, so a killed run resumes).
+bound and speed) before it fell: a window longer than the longest of them was never wrong. A tower
+the MuJoCo engine leaves to Bullet near the edge (``teeter.physics.refereed``) is labelled by
+Bullet, as ``generate`` labels it (``--no-referee``: by MuJoCo too). One line per tower goes to
+``--out`` (JSON lines, appended, so a killed run resumes).
 
     nice -n 15 python benchmarks/agree_engines.py --data /tmp/ps/data --out /tmp/agree.jsonl \\
         --json docs/results/agreement-mujoco-paper-size-cpu.json
@@ -35,6 +37,7 @@ from teeter.physics import (
     PhysicsParams,
     engine_record,
     open_world,
+    refereed,
     stable_window,
 )
 from teeter.scenes import scene_from_dict
@@ -42,10 +45,13 @@ from teeter.scenes import scene_from_dict
 BINS = (0, 1, 2, 5, 10, 20, float("inf"))
 
 
-def label(engine: str, scene_json: str, params: PhysicsParams) -> dict[str, Any]:
-    """The fall-exit label, the early-exit label and the CPU time of each."""
+def label(engine: str, scene_json: str, params: PhysicsParams, referee: bool = True) -> dict[str, Any]:
+    """The fall-exit label, the early-exit label and the CPU time of each, from the engine that
+    ``teeter generate --engine ENGINE`` asks: Bullet for a tower the MuJoCo engine leaves to its
+    referee (``referee``; else MuJoCo itself)."""
     scene = scene_from_dict(json.loads(scene_json), check=False)
     t0 = time.process_time()
+    engine = "bullet" if engine == "mujoco" and referee and refereed(scene) else engine
     world = open_world(engine, scene, params)
     p0 = np.array([b.position for b in scene.blocks])
     window = int(round(stable_window(params, engine) * params.hz / CHECK_EVERY))
@@ -66,6 +72,7 @@ def label(engine: str, scene_json: str, params: PhysicsParams) -> dict[str, Any]
         world.close()
     cpu = time.process_time() - t0
     return {
+        "labelled_by": engine,
         "stable": fell_at is None,
         "fell_at": fell_at,
         "stable_exit_at": fired,
@@ -99,6 +106,8 @@ def summarise(done: pd.DataFrame, index: pd.DataFrame) -> dict[str, Any]:
         "cpu_seconds": round(float(d["cpu"].sum()), 1),
         "cpu_seconds_early_exit": round(float(d["cpu_early"].sum()), 1),
     }
+    if "labelled_by" in d:
+        out["labelled_by"] = {str(k): int(v) for k, v in d["labelled_by"].value_counts().items()}
     for key in ("group", "bin"):
         out[f"by_{key}"] = [
             {
@@ -137,6 +146,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", type=Path, default=None, help="the summary")
     p.add_argument("--report-only", action="store_true", help="summarise --out without labelling more")
     p.add_argument(
+        "--no-referee",
+        action="store_true",
+        help="MuJoCo labels every tower, also those the engine leaves to Bullet near the edge",
+    )
+    p.add_argument(
         "--held-out",
         type=int,
         default=0,
@@ -160,7 +174,8 @@ def main(argv: list[str] | None = None) -> int:
             for r in order.itertuples():
                 if r.scene_id in seen:
                     continue
-                f.write(json.dumps({"scene_id": r.scene_id, **label(args.engine, r.scene, params)}) + "\n")
+                row = label(args.engine, r.scene, params, not args.no_referee)
+                f.write(json.dumps({"scene_id": r.scene_id, **row}) + "\n")
                 f.flush()
     done = pd.DataFrame(
         [json.loads(line) for line in args.out.read_text().splitlines() if line.endswith("}")]
@@ -170,6 +185,7 @@ def main(argv: list[str] | None = None) -> int:
         "command": " ".join(["python", "benchmarks/agree_engines.py", *(argv or sys.argv[1:])]),
         "data": str(args.data),
         "engine": engine_record(args.engine),
+        "referee": not args.no_referee,
         "stable_rule": {
             "window": stable_window(params, args.engine),
             "bound": params.stable_bound,

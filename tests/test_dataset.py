@@ -639,7 +639,7 @@ def test_the_engine_and_the_early_exit_are_refused_on_resume_if_they_differ(tmp_
     generate(tmp_path / "d", base, workers=1, progress=False)
     assert load_card(tmp_path / "d")["engine"]["name"] == "bullet"
     index = (tmp_path / "d" / "index.parquet").read_bytes()
-    with pytest.raises(DatasetError, match="engine differ"):
+    with pytest.raises(DatasetError, match=r"\(engine, engine_settings differ"):
         generate(tmp_path / "d", replace(base, engine="mujoco"), workers=1)
     result = run_cli(
         "generate",
@@ -657,6 +657,28 @@ def test_the_engine_and_the_early_exit_are_refused_on_resume_if_they_differ(tmp_
     )
     assert result.returncode == 2 and "early_exit differ" in result.stderr
     assert (tmp_path / "d" / "index.parquet").read_bytes() == index
+
+
+def test_a_mujoco_dataset_made_at_other_mujoco_settings_is_refused_on_resume(tmp_path):
+    pytest.importorskip("mujoco")
+    out, cfg = (
+        tmp_path / "m",
+        GenerateConfig(groups=("4B-2D-Uni",), per_group=2, size=32, nudges=0, engine="mujoco"),
+    )
+    generate(out, cfg, workers=1, progress=False)
+    card = load_card(out)
+    assert card["parameters"]["engine_settings"]["referee"] == card["engine"]["settings"]["referee"]
+    generate(out, cfg, workers=1, progress=False)  # the same settings resume
+    claim = out / "work" / "config.json"
+    record = json.loads(claim.read_text())
+    record["engine_settings"]["stable_window"] = 1.0
+    claim.write_text(json.dumps(record))
+    with pytest.raises(DatasetError, match="engine_settings.stable_window differ"):
+        generate(out, cfg, workers=1, progress=False)
+    record.pop("engine_settings")  # as a teeter before the settings were recorded wrote it
+    claim.write_text(json.dumps(record))
+    with pytest.raises(DatasetError, match="engine_settings differ"):
+        generate(out, cfg, workers=1, progress=False)
 
 
 def test_a_bad_engine_name_exits_2_with_one_line(tmp_path):

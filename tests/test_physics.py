@@ -1,11 +1,21 @@
 """Classic statics through real Bullet and real MuJoCo: what must stand stands, what must fall falls."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from teeter.physics import ENGINES, PhysicsParams, is_fragile, nudged, simulate
+from teeter.physics import (
+    ENGINES,
+    PhysicsParams,
+    SimResult,
+    is_fragile,
+    nudged,
+    open_world,
+    run_world,
+    simulate,
+)
 from teeter.samplers import SAMPLERS, get_sampler
 from teeter.scenes import Block, Scene, block_rng, boxes_overlap, parse_group
 
@@ -146,18 +156,43 @@ def test_counterweight_saves_a_cantilever(engine):
     assert simulate(Scene([support, beam, weight]), engine=engine).stable
 
 
+def mujoco_itself(scene: Scene) -> SimResult:
+    """MuJoCo's own record of ``scene``, with no tower left to the Bullet referee."""
+    pytest.importorskip("mujoco")
+    world = open_world("mujoco", scene)
+    try:
+        return run_world(world, scene, PhysicsParams(), engine="mujoco")
+    finally:
+        world.close()
+
+
 @pytest.mark.parametrize("inside, stands", [(0.0005, True), (-0.0001, False)])
 def test_a_top_plank_half_a_millimetre_inside_the_edge_stands_and_just_beyond_falls(inside, stands, engine):
-    assert simulate(stack([0.0, 0.3 - inside]), engine=engine).stable is stands
+    scene = stack([0.0, 0.3 - inside])
+    assert simulate(scene, engine=engine).stable is stands
+    if engine == "mujoco":
+        assert mujoco_itself(scene).stable is stands
 
 
 def test_mujocos_support_edges_sit_a_quarter_millimetre_inside_bullets():
     # MujocoSettings.edge_inset: a plank 0.1 mm inside the edge stands in statics and in Bullet,
-    # and falls in MuJoCo, whose collision boxes are 0.25 mm narrower on each side
-    pytest.importorskip("mujoco")
+    # and falls in MuJoCo itself, whose collision boxes are 0.25 mm narrower on each side
     knife = stack([0.0, 0.2999])
     assert simulate(knife, engine="bullet").stable
-    assert not simulate(knife, engine="mujoco").stable
+    assert not mujoco_itself(knife).stable
+
+
+def test_the_mujoco_engine_leaves_towers_near_the_edge_to_bullet_and_labels_the_rest_itself():
+    from teeter.physics import MUJOCO, refereed
+
+    pytest.importorskip("mujoco")
+    knife, far = stack([0.0, 0.3 - MUJOCO.referee / 2]), stack([0.0, 0.3 - 2 * MUJOCO.referee])
+    assert refereed(knife) and not refereed(far) and not refereed(stack([0.0, 0.3 + 0.1]))
+    assert simulate(knife, engine="mujoco").to_dict() == simulate(knife, engine="bullet").to_dict()
+    assert simulate(far, engine="mujoco").to_dict() == mujoco_itself(far).to_dict()
+    assert mujoco_itself(far).final_positions != simulate(far, engine="bullet").final_positions
+    assert simulate(knife, engine="mujoco", early_exit=True).stable
+    assert not refereed(knife, replace(MUJOCO, referee=0.0))
 
 
 def test_the_edge_inset_narrows_only_the_horizontal_sides_and_keeps_mass_and_inertia():

@@ -191,13 +191,14 @@ def _add_camera_flags(p: argparse.ArgumentParser, defaults: str) -> None:
 
 def _add_engine_flags(p: argparse.ArgumentParser, engine: Default, early_exit: Default) -> None:
     """--engine and --early-exit, as ``generate`` and ``simulate`` both take them."""
-    from .physics import ENGINES
+    from .physics import ENGINES, MUJOCO
 
     p.add_argument(
         "--engine",
         choices=ENGINES,
         default=engine,
-        help="physics engine: bullet (the paper's) or mujoco (faster; needs the mujoco extra) "
+        help="physics engine: bullet (the paper's) or mujoco (faster; needs the mujoco extra; towers "
+        f"within {1000 * MUJOCO.referee:g} mm of the analytic edge it leaves to Bullet, docs/physics.md) "
         "(default %(default)s)",
     )
     p.add_argument(

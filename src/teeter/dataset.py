@@ -49,6 +49,7 @@ from .physics import (
     SimResult,
     check_engine,
     engine_record,
+    engine_settings,
     first_moved,
     is_fragile,
     simulate,
@@ -138,9 +139,13 @@ class GenerateConfig:
             )
 
     def identity(self) -> dict[str, Any]:
-        """The parameters a resumed run must share (each group has its own ledger)."""
+        """The parameters a resumed run must share (each group has its own ledger), with the
+        MuJoCo engine's settings and window, which give its labels (Bullet's are its own)."""
         d = asdict(self)
         d.pop("groups")
+        settings = engine_settings(self.engine)
+        if settings is not None:
+            d["engine_settings"] = settings
         return d
 
 
@@ -1108,7 +1113,7 @@ def write_index(
         "name": name or out.name,
         "made_by": f"teeter {__version__}",
         "command": command or _command_for(config, out),
-        "parameters": json.loads(json.dumps(asdict(config))),
+        "parameters": json.loads(json.dumps({**asdict(config), **config.identity()})),
         "versions": versions(
             "pybullet", *(["mujoco"] * (config.engine == "mujoco")), "numpy", "pandas", "pyarrow"
         ),
@@ -1215,7 +1220,7 @@ def load_index(data: str | Path) -> pd.DataFrame:
     """The index of a dataset folder (or URL) as a DataFrame; DatasetError if there is none."""
     import io
 
-    return pd.read_parquet(io.BytesIO(read_file(data, "index.parquet")))
+    return pd.read_parquet(io.BytesIO(read_file(data, "index.parquet")), pre_buffer=False)
 
 
 def load_card(data: str | Path) -> dict[str, Any]:

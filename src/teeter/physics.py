@@ -67,10 +67,12 @@ class PhysicsParams:
     stable_speed: float = 0.002
 
 
-STABLE_WINDOW = {"bullet": 1.0, "mujoco": 1.0}
+STABLE_WINDOW = {"bullet": 1.0, "mujoco": 0.5}
 """Seconds each engine's towers must stay still before the early exit calls them stable: no
-falling tower stayed still for longer than 0.63 s (Bullet, its sweep) and 0.77 s (MuJoCo at
-:class:`MujocoSettings`, its sweep and every late fall of the paper-size dataset) before it fell."""
+falling tower stayed still for longer than 0.63 s (Bullet, its sweep) before it fell, nor for
+longer than 0.06 s among the paper-size dataset's towers that MuJoCo labels (farther than
+:attr:`MujocoSettings.referee` from the edge; within 0.5 mm of it one stood still 0.77 s, and
+those towers are Bullet's: docs/physics.md#the-early-exit)."""
 
 
 @dataclass(frozen=True)
@@ -96,6 +98,10 @@ class MujocoSettings:
     """How much narrower (m) each block's collision box is than the block on each horizontal
     side, its mass and inertia staying the full block's: every support edge moves 0.25 mm inward,
     like Bullet's, which lets towers fall that stand by a fraction of a millimetre."""
+    referee: float = 0.0015
+    """Towers whose analytic margin is within this (m) of the edge are labelled by Bullet, the
+    reference: there the two engines' contacts part and no MuJoCo setting measured follows
+    Bullet's (docs/physics.md#the-bullet-referee-near-the-edge); 0: MuJoCo labels every tower."""
 
 
 MUJOCO = MujocoSettings()
@@ -180,6 +186,14 @@ def check_engine(engine: str, params: PhysicsParams | None = None) -> None:
         load()
 
 
+def engine_settings(engine: str) -> dict[str, Any] | None:
+    """The settings beyond :class:`PhysicsParams` that decide ``engine``'s labels, which a resumed
+    dataset must share: MuJoCo's and its stable window; None for Bullet (the protocol itself)."""
+    if engine != "mujoco":
+        return None
+    return {**asdict(MUJOCO), "stable_window": STABLE_WINDOW[engine]}
+
+
 def engine_record(engine: str) -> dict[str, Any]:
     """The engine's name, version and settings, as a dataset card records them."""
     check_engine(engine)
@@ -244,13 +258,27 @@ def simulate(
     (a block that far out does not return); the full run is the reference for the record.
     ``early_exit`` does that and also stops a tower that has stood still for
     ``params.stable_window`` (the validated stable rule, docs/physics.md#the-early-exit); the record
-    then holds the state at the time it stopped (``simulated_time``).
+    then holds the state at the time it stopped (``simulated_time``). The ``mujoco`` engine hands
+    a tower within :attr:`MujocoSettings.referee` of the analytic edge to Bullet
+    (:func:`refereed`); :func:`open_world` and :func:`run_world` step MuJoCo itself.
     """
+    check_engine(engine, params)
+    if engine == "mujoco" and refereed(scene):
+        engine = "bullet"
     world = open_world(engine, scene, params)
     try:
         return run_world(world, scene, params, engine=engine, label_only=label_only, early_exit=early_exit)
     finally:
         world.close()
+
+
+def refereed(scene: Scene, settings: MujocoSettings = MUJOCO) -> bool:
+    """Whether the MuJoCo engine leaves ``scene`` to Bullet: its analytic margin is within
+    ``settings.referee`` of the edge (a block in the air has no margin and stays MuJoCo's)."""
+    from .baselines import analytic_judge
+
+    margin = analytic_judge(scene).margin
+    return settings.referee > 0 and math.isfinite(margin) and abs(margin) < settings.referee
 
 
 def stable_window(params: PhysicsParams, engine: str) -> float:

@@ -133,7 +133,7 @@ def rerender(
         raise DatasetError(f"{out} is not empty; a re-render goes to a new folder")
     else:
         atomic_write(claim_path, (json.dumps(claim, indent=2) + "\n").encode())
-    index = pq.read_table(io.BytesIO(index_bytes))
+    index = pq.read_table(io.BytesIO(index_bytes), pre_buffer=False)
     paths = _paths(index, masks)
     scenes = [relook(sc, camera, randomize) for sc in index.column("scene").to_pylist()]
     moved = index.column("moved").to_pylist()

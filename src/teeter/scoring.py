@@ -243,7 +243,7 @@ def load_scores(path: str | Path) -> dict[str, Any]:
 
 def _read_table(p: Path) -> pd.DataFrame:
     try:
-        return pd.read_parquet(p) if p.suffix == ".parquet" else pd.read_csv(p)
+        return pd.read_parquet(p, pre_buffer=False) if p.suffix == ".parquet" else pd.read_csv(p)
     except Exception as e:  # noqa: BLE001 - any unreadable file is the same user error
         raise ScoringError(f"cannot read predictions {p}: {e}") from None
 

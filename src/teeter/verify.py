@@ -88,7 +88,7 @@ def verify(data: Any, *, full: bool = False) -> list[str]:
             kinds = [kind for kind in PICTURES if kind != "fall_mask" or kind in names]
             columns = ["scene_id", *[f"{kind}{part}" for kind in kinds for part in ("", "_sha256", "_bytes")]]
             f.seek(0)
-            table = pq.read_table(f, columns=columns, use_threads=False)
+            table = pq.read_table(f, columns=columns, use_threads=False, pre_buffer=False)
     except Exception as e:  # pyarrow's errors for a file that matches its digest but lacks columns
         return [f"index.parquet cannot be read: {str(e).splitlines()[0] if str(e) else type(e).__name__}"]
     problems = []
