@@ -7,7 +7,8 @@ when any block's centre moved more than ``tau`` between t = 0 and t = T.
 
 Two engines run it (``engine=``): ``bullet`` (pybullet at its default solver settings, the
 paper's engine and the default; :mod:`teeter._bullet`) and ``mujoco`` (MuJoCo with stiff
-contacts chosen by measured agreement with Bullet; :mod:`teeter._mujoco`, an optional extra).
+contacts chosen by measured agreement with Bullet, towers within a millimetre or two of the
+analytic edge left to Bullet; :mod:`teeter._mujoco`, an optional extra).
 This module holds what both share: the parameters, the stepping loop, the early exits and the
 record (:class:`SimResult`).
 """
