@@ -278,8 +278,10 @@ def refereed(scene: Scene, settings: MujocoSettings = MUJOCO) -> bool:
     ``settings.referee`` of the edge (a block in the air has no margin and stays MuJoCo's)."""
     from .baselines import analytic_judge
 
+    if settings.referee <= 0:
+        return False
     margin = analytic_judge(scene).margin
-    return settings.referee > 0 and math.isfinite(margin) and abs(margin) < settings.referee
+    return math.isfinite(margin) and abs(margin) < settings.referee
 
 
 def stable_window(params: PhysicsParams, engine: str) -> float:
