@@ -657,9 +657,8 @@ class _Remote:
         return self.fs.cat_file(f"{self.root}/{rel}")
 
     def read(self, rel: str) -> bytes | None:
-        """The file ``rel`` at the URL, or None if there is none."""
-        path = f"{self.root}/{rel}"
-        return self.fs.cat_file(path) if self.fs.exists(path) else None
+        """:meth:`get`, or None if there is no file ``rel`` at the URL."""
+        return self.get(rel) if self.fs.exists(f"{self.root}/{rel}") else None
 
     def existing_groups(self, config: GenerateConfig) -> list[str]:
         """:func:`existing_groups` for the URL: refuse one that holds anything but a teeter
