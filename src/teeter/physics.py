@@ -263,8 +263,8 @@ def simulate(
     a tower within :attr:`MujocoSettings.referee` of the analytic edge to Bullet
     (:func:`refereed`); :func:`open_world` and :func:`run_world` step MuJoCo itself.
     """
-    check_engine(engine, params)
     if engine == "mujoco" and refereed(scene):
+        check_engine(engine, params)  # refuse what MuJoCo cannot honour, whichever engine labels it
         engine = "bullet"
     world = open_world(engine, scene, params)
     try:
