@@ -32,9 +32,9 @@ SAMPLERS = ("paper", "calibrated")
 def one(sampler: str, per_group: int, work: Path) -> dict[str, float]:
     """One sample in this process (the teeter on PYTHONPATH)."""
     from bench_engine import naive_simulate
-    from teeter.dataset import GenerateConfig, generate, load_index
-    from teeter.rendering import DEFAULT_SIZE, render
-    from teeter.scenes import scene_from_dict
+    from teeter.data.dataset import GenerateConfig, generate, load_index
+    from teeter.rendering.renderer import DEFAULT_SIZE, render
+    from teeter.scene.tower import scene_from_dict
 
     kw = dict(size=DEFAULT_SIZE, seed=0, balanced=False, nudges=0, sampler=sampler)
     kw.update(engine="mujoco", early_exit=True)

@@ -9,7 +9,7 @@ the early exit's stable rule is watched as it runs: the label the ``--early-exit
 taken, up to that moment, are recorded too, and a tower that the rule stops but that falls later
 is counted; so is, for every tower that falls, the longest stretch it stood still (the rule's
 bound and speed) before it fell: a window longer than the longest of them was never wrong. A tower
-the MuJoCo engine leaves to Bullet near the edge (``teeter.physics.refereed``) is labelled by
+the MuJoCo engine leaves to Bullet near the edge (``teeter.physics.simulation.refereed``) is labelled by
 Bullet, as ``generate`` labels it (``--no-referee``: by MuJoCo too). One line per tower goes to
 ``--out`` (JSON lines, appended, so a killed run resumes).
 
@@ -30,7 +30,7 @@ import numpy as np
 import pandas as pd
 
 from teeter import versions
-from teeter.physics import (
+from teeter.physics.simulation import (
     CHECK_EVERY,
     DURATION,
     HZ,
@@ -40,7 +40,7 @@ from teeter.physics import (
     refereed,
     stable_window,
 )
-from teeter.scenes import scene_from_dict
+from teeter.scene.tower import scene_from_dict
 
 BINS = (0, 1, 2, 5, 10, 20, float("inf"))
 

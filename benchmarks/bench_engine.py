@@ -4,14 +4,14 @@ Measures, per scene group, scenes per second for
 
 * simulation alone: the naive reference (a fresh DIRECT client, Bullet's default solver settings,
   ``setTimeStep(1/1000)`` and 2000 plain ``stepSimulation`` calls, no early exit, one process,
-  the same rigid bodies as teeter.physics: ``useMaximalCoordinates=True``), teeter's full record
+  the same rigid bodies as teeter.physics.simulation: ``useMaximalCoordinates=True``), teeter's full record
   run and its label-only run; as extra information also pybullet's default multibody bodies
   (``useMaximalCoordinates=False``) and how often their label agrees;
 * rendering alone at 128 px (the default) and 800 px (the paper's size);
-* the whole per-candidate pipeline (``teeter.dataset.make_scene``: sample, full record run,
+* the whole per-candidate pipeline (``teeter.data.dataset.make_scene``: sample, full record run,
   fragility nudge, render) in one process, next to the naive pipeline (naive full run of the
   scene and of the same nudged scene, the same renderer);
-* ``teeter.dataset.generate`` itself on all cores, next to the naive pipeline's cost for every
+* ``teeter.data.dataset.generate`` itself on all cores, next to the naive pipeline's cost for every
   candidate that generate considered, and a projection to the paper-scale dataset
   (16 groups x 1000 balanced scenes).
 
@@ -41,9 +41,9 @@ from typing import Any
 import numpy as np
 
 from teeter import __version__
-from teeter._bullet import pb
-from teeter.dataset import GenerateConfig, SceneTask, generate, load_card, make_scene
-from teeter.physics import (
+from teeter.data.dataset import GenerateConfig, SceneTask, generate, load_card, make_scene
+from teeter.physics.bullet_world import pb
+from teeter.physics.simulation import (
     CHECK_EVERY,
     DENSITY,
     DURATION,
@@ -55,10 +55,10 @@ from teeter.physics import (
     nudged,
     simulate,
 )
-from teeter.rendering import DEFAULT_SIZE, render
-from teeter.samplers import TowerParams
-from teeter.samplers import sample_calibrated as sample_tower
-from teeter.scenes import GROUPS, Scene, block_rng, parse_groups
+from teeter.rendering.renderer import DEFAULT_SIZE, render
+from teeter.scene.samplers import TowerParams
+from teeter.scene.samplers import sample_calibrated as sample_tower
+from teeter.scene.tower import GROUPS, Scene, block_rng, parse_groups
 
 NUDGE = 0.001
 
@@ -415,7 +415,7 @@ def stable_exit_study(groups: list[str], n: int, seed: int) -> dict[str, Any]:
     fragility) once each for the full 2 s, reading every block's speed every 10 ms, and judge
     offline rules "stable once, from t0 on, every block is slower than v and no block has moved
     more than tau/2" against the full run's label."""
-    import teeter.physics as ph
+    import teeter.physics.simulation as ph
 
     rules = [(t0, v) for t0 in (0.3, 0.5, 1.0) for v in (1e-2, 3e-3, 1e-3)]
     traces = []

@@ -30,10 +30,10 @@ from typing import Any
 
 from bench_engine import naive_simulate
 from teeter import versions
-from teeter.dataset import GenerateConfig, generate, load_index
-from teeter.rendering import DEFAULT_SIZE, render
-from teeter.samplers import SAMPLERS
-from teeter.scenes import GROUPS, scene_from_dict
+from teeter.data.dataset import GenerateConfig, generate, load_index
+from teeter.rendering.renderer import DEFAULT_SIZE, render
+from teeter.scene.samplers import SAMPLERS
+from teeter.scene.tower import GROUPS, scene_from_dict
 
 MODES = (("bullet", False), ("bullet", True), ("mujoco", False), ("mujoco", True))
 

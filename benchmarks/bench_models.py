@@ -26,8 +26,8 @@ from pathlib import Path
 
 import torch
 
-from teeter.dataset import load_index
-from teeter.training import TrainConfig, evaluate, load_model, predict_images, train
+from teeter.data.dataset import load_index
+from teeter.learn.training import TrainConfig, evaluate, load_model, predict_images, train
 
 
 def predict_latency(run: Path, image: str, repeats: int = 30) -> dict[str, float]:
@@ -62,7 +62,7 @@ def predict_latency(run: Path, image: str, repeats: int = 30) -> dict[str, float
 
 def step_times(models: list[str], threads: list[int], size: int, batch: int, steps: int = 4) -> list[dict]:
     """CPU and wall milliseconds per picture of one training step, per model and torch thread count."""
-    from teeter.models import build_model
+    from teeter.learn.models import build_model
 
     rows = []
     for name in models:

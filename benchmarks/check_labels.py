@@ -24,8 +24,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).parent))
 
 from bench_engine import naive_simulate  # noqa: E402
-from teeter.dataset import load_index  # noqa: E402
-from teeter.scenes import scene_from_dict  # noqa: E402
+from teeter.data.dataset import load_index  # noqa: E402
+from teeter.scene.tower import scene_from_dict  # noqa: E402
 
 
 def relabel(job: tuple[str, str, bool]) -> tuple[str, bool]:

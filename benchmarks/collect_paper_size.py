@@ -13,8 +13,8 @@ import argparse
 import json
 from pathlib import Path
 
-from teeter.dataset import load_card
-from teeter.files import atomic_write
+from teeter.base.files import atomic_write
+from teeter.data.dataset import load_card
 
 
 def main() -> None:

@@ -23,10 +23,10 @@ from typing import Any
 import numpy as np
 from scipy.spatial import ConvexHull
 
-from teeter.baselines import analytic_judge
-from teeter.camera import Camera, matrices, to_pixels
-from teeter.samplers import get_sampler
-from teeter.scenes import Scene, block_rng, parse_group
+from teeter.judge.baselines import analytic_judge
+from teeter.scene.camera import Camera, matrices, to_pixels
+from teeter.scene.samplers import get_sampler
+from teeter.scene.tower import Scene, block_rng, parse_group
 
 CAMERAS = [
     Camera(pitch=p, yaw=y, framing=f)

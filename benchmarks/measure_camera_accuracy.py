@@ -31,14 +31,14 @@ import pandas as pd
 from scipy.stats import binomtest
 
 from teeter import __version__
-from teeter.camera import Camera
-from teeter.dataset import GenerateConfig, generate, load_card
+from teeter.base.files import atomic_write
+from teeter.data.dataset import GenerateConfig, generate, load_card
+from teeter.data.rerender import rerender
 from teeter.experiments import reuse_or_run
-from teeter.files import atomic_write
-from teeter.rerender import rerender
-from teeter.results import cell
-from teeter.scoring import judged_to_fall, roc_auc
-from teeter.training import TrainConfig
+from teeter.experiments.results import cell
+from teeter.judge.scoring import judged_to_fall, roc_auc
+from teeter.learn.training import TrainConfig
+from teeter.scene.camera import Camera
 
 GROUPS = ("4B-3D-Uni", "4B-3D-NonUni", "6B-3D-Uni", "6B-3D-NonUni")
 CAMERAS = {

@@ -29,9 +29,9 @@ from typing import Any
 import numpy as np
 
 from teeter import versions
-from teeter.physics import CHECK_EVERY, DURATION, HZ, TAU, PhysicsParams, open_world
-from teeter.samplers import SAMPLERS, get_sampler
-from teeter.scenes import GROUPS, Scene, block_rng, scene_from_dict
+from teeter.physics.simulation import CHECK_EVERY, DURATION, HZ, TAU, PhysicsParams, open_world
+from teeter.scene.samplers import SAMPLERS, get_sampler
+from teeter.scene.tower import GROUPS, Scene, block_rng, scene_from_dict
 
 BOUNDS = (0.001, 0.002, 0.005)
 SPEEDS = (0.002, 0.005, 0.01, 0.02)

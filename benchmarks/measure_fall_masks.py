@@ -21,9 +21,9 @@ from typing import Any
 import pandas as pd
 from scipy.stats import binomtest
 
-from teeter.dataset import load_card
-from teeter.files import atomic_write
-from teeter.scoring import judged_to_fall
+from teeter.base.files import atomic_write
+from teeter.data.dataset import load_card
+from teeter.judge.scoring import judged_to_fall
 
 
 def _run(path: Path) -> dict[str, Any]:

@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from teeter._bullet import pb
-from teeter.physics import DENSITY, FRICTION, GRAVITY, HZ
+from teeter.physics.bullet_world import pb
+from teeter.physics.simulation import DENSITY, FRICTION, GRAVITY, HZ
 
 
 def sliding_mu(friction: float = FRICTION, speed: float = 2.0) -> float:

@@ -25,9 +25,9 @@ import numpy as np
 import pandas as pd
 
 from teeter import versions
-from teeter.files import atomic_write
-from teeter.scoring import mcnemar
-from teeter.training import MIRRORS, TrainConfig, train
+from teeter.base.files import atomic_write
+from teeter.judge.scoring import mcnemar
+from teeter.learn.training import MIRRORS, TrainConfig, train
 
 
 def _train(cfg: TrainConfig) -> str:
@@ -39,10 +39,10 @@ def _validation_answers(run: Path, data: str) -> tuple[list[str], np.ndarray, np
     """The last epoch's answers on the run's validation pictures: (scene ids, falls, judged falls)."""
     import torch
 
-    from teeter.dataset import load_index
-    from teeter.feeds import labels_fall, load_images
-    from teeter.models import build_model
-    from teeter.training import predict_tensor
+    from teeter.data.dataset import load_index
+    from teeter.learn.feeds import labels_fall, load_images
+    from teeter.learn.models import build_model
+    from teeter.learn.training import predict_tensor
 
     ids = json.loads((run / "splits.json").read_text())["validation"]
     ckpt = torch.load(run / "last.pt", map_location="cpu", weights_only=True)

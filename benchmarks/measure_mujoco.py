@@ -29,9 +29,9 @@ import numpy as np
 import pandas as pd
 
 from teeter import versions
-from teeter._mujoco import MujocoWorld
-from teeter.physics import CHECK_EVERY, GRAVITY, MujocoSettings, PhysicsParams, run_world
-from teeter.scenes import scene_from_dict
+from teeter.physics.mujoco_world import MujocoWorld
+from teeter.physics.simulation import CHECK_EVERY, GRAVITY, MujocoSettings, PhysicsParams, run_world
+from teeter.scene.tower import scene_from_dict
 
 FIRST = MujocoSettings(timeconst=0.02, dampratio=1.0, edge_inset=0.0)
 """The settings of the first sweep (MuJoCo's contact defaults): every row changes these."""
@@ -145,10 +145,10 @@ def pick_bins(index: pd.DataFrame, bins: str, seed: int, disagreed: set[str]) ->
 
 def fresh(sampler: str, per_group: int, seed: int) -> pd.DataFrame:
     """``per_group`` candidates of every group as generate samples them, labelled by Bullet."""
-    from teeter.dataset import margin_mm
-    from teeter.physics import simulate
-    from teeter.samplers import get_sampler
-    from teeter.scenes import GROUPS, block_rng
+    from teeter.data.dataset import margin_mm
+    from teeter.physics.simulation import simulate
+    from teeter.scene.samplers import get_sampler
+    from teeter.scene.tower import GROUPS, block_rng
 
     rows = []
     s = get_sampler(sampler)

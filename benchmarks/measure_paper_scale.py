@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from teeter import versions
-from teeter.dataset import load_card, load_index
+from teeter.data.dataset import load_card, load_index
 
 MODE = ("--per-group", "1000", "--engine", "mujoco", "--early-exit")
 

@@ -2,7 +2,7 @@
 
 Each recipe is a towernet training from scratch on a randomized cube dataset; the recipe is chosen
 by its validation accuracy, carved from the rendered training half (never by the photos). Every run
-is then scored once on the photo folder with ``teeter.real.evaluate_photos`` (the shared folder is
+is then scored once on the photo folder with ``teeter.experiments.real.evaluate_photos`` (the shared folder is
 ``../shared/real/lerer-photos``: Lerer, Gross & Fergus 2016's photographs with the answers Schulze
 Buschoff et al. 2025 collected). The ablation trains the chosen recipe on re-renders of the same
 towers under less randomization (``teeter render DATA --out DIR --randomize SPEC``), so the towers
@@ -29,8 +29,8 @@ RECIPES: dict[str, dict[str, Any]] = {
 
 
 def run(data: str, out: Path, settings: dict[str, Any], photos: str) -> dict[str, Any]:
-    from teeter.real import evaluate_photos
-    from teeter.training import TrainConfig, train_and_evaluate
+    from teeter.experiments.real import evaluate_photos
+    from teeter.learn.training import TrainConfig, train_and_evaluate
 
     cfg = TrainConfig(data=data, out=str(out), threads=1, **settings)
     t0 = time.time()

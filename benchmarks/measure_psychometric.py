@@ -23,10 +23,10 @@ from pathlib import Path
 
 import pandas as pd
 
-from teeter import psychometric
-from teeter.dataset import load_card, load_index
-from teeter.files import atomic_write, checksum
-from teeter.scoring import read_predictions
+from teeter.base.files import atomic_write, checksum
+from teeter.data.dataset import load_card, load_index
+from teeter.judge import psychometric
+from teeter.judge.scoring import read_predictions
 
 
 def subset(data: str, per_group: int, out: Path) -> None:

@@ -19,9 +19,9 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from typing import Any
 
-from teeter.physics import simulate
-from teeter.samplers import get_sampler, tower_structure
-from teeter.scenes import GROUPS, Scene, block_rng, parse_group
+from teeter.physics.simulation import simulate
+from teeter.scene.samplers import get_sampler, tower_structure
+from teeter.scene.tower import GROUPS, Scene, block_rng, parse_group
 
 
 def one(job: tuple[str, str, int, int, float | None]) -> dict[str, Any]:

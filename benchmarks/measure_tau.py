@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from teeter.physics import TAU, simulate
-from teeter.samplers import sample_calibrated as sample_tower
-from teeter.scenes import GROUPS, block_rng, parse_group
+from teeter.physics.simulation import TAU, simulate
+from teeter.scene.samplers import sample_calibrated as sample_tower
+from teeter.scene.tower import GROUPS, block_rng, parse_group
 
 
 def max_displacement(job: tuple[str, int]) -> float:

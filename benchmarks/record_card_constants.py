@@ -12,8 +12,8 @@ accuracy on its test half, or nothing is written. For ``paper``: ``teeter genera
 --per-group 250 --size 64 --seed 0 --allow-reserved-seed --split legacy``; for ``photo``: ``teeter
 generate --out DATA --groups cubes --per-group 700 --size 96 --nudges 0 --seed 0
 --allow-reserved-seed --split legacy``. The constant comes from the test half's labels
-(:func:`teeter.checkpoints.constant_record`), the groups from the training half, and with
-``--photos`` the photos' constant from their labels.csv (:func:`teeter.checkpoints.photo_constant`).
+(:func:`teeter.learn.checkpoints.constant_record`), the groups from the training half, and with
+``--photos`` the photos' constant from their labels.csv (:func:`teeter.learn.checkpoints.photo_constant`).
 """
 
 from __future__ import annotations
@@ -25,13 +25,13 @@ import re
 import sys
 from pathlib import Path
 
-from teeter.checkpoints import ENV, LISTING, constant_record, groups_of, photo_constant, registry_folder
-from teeter.dataset import load_card, load_index
-from teeter.feeds import load_images
-from teeter.files import atomic_write
-from teeter.scenes import scene_digest
-from teeter.scoring import score_predictions
-from teeter.training import load_model, predict_tensor
+from teeter.base.files import atomic_write
+from teeter.data.dataset import load_card, load_index
+from teeter.judge.scoring import score_predictions
+from teeter.learn.checkpoints import ENV, LISTING, constant_record, groups_of, photo_constant, registry_folder
+from teeter.learn.feeds import load_images
+from teeter.learn.training import load_model, predict_tensor
+from teeter.scene.tower import scene_digest
 
 
 def main() -> int:
@@ -70,7 +70,7 @@ def main() -> int:
     )
     entry["groups"] = list(groups_of(list(train["scene_id"])))
     if args.photos:
-        from teeter.real import load_photos
+        from teeter.experiments.real import load_photos
 
         labels = load_photos(args.photos).labels
         if len(labels) != entry["accuracy"]["photos"]["n"]:

@@ -7,7 +7,7 @@ model's training data (the card's commands, made with the code of the model's ti
 DATA must be the model's own training data remade: same seed, sampler, groups, per-group count
 and split rule (for ``paper``: ``teeter generate --out DATA --per-group 250 --size 64 --seed 0
 --allow-reserved-seed --split legacy``). The listing's ``trained_scenes`` gets ``seed``, the
-dataset's ``command`` and ``digests`` (:func:`teeter.scenes.scene_digest` of every training-half
+dataset's ``command`` and ``digests`` (:func:`teeter.scene.tower.scene_digest` of every training-half
 scene: the ones the model fit on and was chosen on).
 """
 
@@ -18,10 +18,10 @@ import json
 import re
 from pathlib import Path
 
-from teeter.checkpoints import LISTING, registry_folder
-from teeter.dataset import load_card, load_index
-from teeter.files import atomic_write
-from teeter.scenes import scene_digest
+from teeter.base.files import atomic_write
+from teeter.data.dataset import load_card, load_index
+from teeter.learn.checkpoints import LISTING, registry_folder
+from teeter.scene.tower import scene_digest
 
 
 def main() -> None:

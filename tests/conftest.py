@@ -10,7 +10,7 @@ from urllib.parse import urlencode
 
 import pytest
 
-from teeter.dataset import GenerateConfig, generate
+from teeter.data.dataset import GenerateConfig, generate
 
 TINY_GROUPS = ("4B-2D-Uni", "10B-3D-Uni")
 
@@ -94,8 +94,8 @@ def order(db: Path, subject: int) -> list[str]:
 @pytest.fixture(scope="session")
 def paper_registry(data: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A checkpoint registry holding 'paper': a towernet-s trained 2 epochs on the tiny dataset."""
-    from teeter.checkpoints import ship
-    from teeter.training import TrainConfig, train_and_evaluate
+    from teeter.learn.checkpoints import ship
+    from teeter.learn.training import TrainConfig, train_and_evaluate
 
     root = tmp_path_factory.mktemp("registry")
     run = root / "run"

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from teeter import cli
-from teeter.baselines import (
+from teeter.data.dataset import GenerateConfig, generate, load_index
+from teeter.judge.baselines import (
     AGREEMENT_TOL,
     BaselineError,
     IPEParams,
@@ -22,11 +23,10 @@ from teeter.baselines import (
     signed_distance,
     write_results,
 )
-from teeter.dataset import GenerateConfig, generate, load_index
-from teeter.physics import simulate
-from teeter.samplers import sample_calibrated as sample_tower
-from teeter.scenes import Block, Scene, block_rng, parse_group, scene_from_dict, validate
-from teeter.scoring import load_scores
+from teeter.judge.scoring import load_scores
+from teeter.physics.simulation import simulate
+from teeter.scene.samplers import sample_calibrated as sample_tower
+from teeter.scene.tower import Block, Scene, block_rng, parse_group, scene_from_dict, validate
 from teeter.study.ratings import rating_from_p_fall
 
 LONG = (0.6, 0.2, 0.2)

@@ -21,7 +21,10 @@ from PIL import Image
 import teeter
 from conftest import TINY_GROUPS
 from teeter import cli
-from teeter.checkpoints import (
+from teeter.base.errors import TeeterError
+from teeter.data.dataset import load_card, load_index
+from teeter.experiments.results import constant_predictions
+from teeter.learn.checkpoints import (
     ENV,
     CheckpointError,
     OutsideGroupsWarning,
@@ -32,12 +35,9 @@ from teeter.checkpoints import (
     trained_groups,
     trained_scenes,
 )
-from teeter.dataset import load_card, load_index
-from teeter.errors import TeeterError
-from teeter.pictures import picture_record
-from teeter.results import constant_predictions
-from teeter.scenes import GROUP_NAMES, scene_digest
-from teeter.training import load_model, predict_images
+from teeter.learn.training import load_model, predict_images
+from teeter.rendering.pictures import picture_record
+from teeter.scene.tower import GROUP_NAMES, scene_digest
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -79,7 +79,7 @@ def test_a_shipped_name_predicts_what_its_run_predicted(registry: Path, data: Pa
 
 
 def _constant_accuracy(test: pd.DataFrame) -> float:
-    """The accuracy of each group's majority answer on ``test``, by teeter.results' own judge."""
+    """The accuracy of each group's majority answer on ``test``, by teeter.experiments.results' own judge."""
     judged = constant_predictions(test)
     return float(((judged["p_fall"] >= 0.5) == ~judged["stable"].astype(bool)).mean())
 
@@ -344,7 +344,7 @@ def test_listing_the_models_loads_no_torch(registry: Path) -> None:
 
 def test_the_package_ships_its_listed_checkpoints_small_and_loadable() -> None:
     tomllib = pytest.importorskip("tomllib")
-    table = shipped(registry_folder(Path(teeter.__file__).parent / "checkpoints"))
+    table = shipped(registry_folder(Path(teeter.__file__).parent / "learn" / "checkpoints"))
     assert "paper" in table and "photo" in table
     photos = table["photo"].accuracy["photos"]
     assert photos["n"] == 100 and photos["ci95"][0] < photos["accuracy"] < photos["ci95"][1]
@@ -372,6 +372,6 @@ def test_the_package_ships_its_listed_checkpoints_small_and_loadable() -> None:
         assert entry.train_seconds is None or entry.train_seconds > 0
     assert total < 3_000_000
     data = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]
-    for f in Path(teeter.__file__).parent.joinpath("checkpoints").iterdir():
+    for f in Path(teeter.__file__).parent.joinpath("learn", "checkpoints").iterdir():
         if f.suffix in (".pt", ".json"):
-            assert any(fnmatch(f.name, g) for g in data["teeter.checkpoints"]), f
+            assert any(fnmatch(f.name, g) for g in data["teeter.learn.checkpoints"]), f

@@ -14,9 +14,9 @@ from pathlib import Path
 import pytest
 
 from teeter import cli
-from teeter.dataset import DatasetError, GenerateConfig, load_index
-from teeter.errors import TeeterError
-from teeter.views import contact_sheets
+from teeter.base.errors import TeeterError
+from teeter.data.dataset import DatasetError, GenerateConfig, load_index
+from teeter.data.views import contact_sheets
 
 
 def _options(parser: argparse.ArgumentParser) -> list[argparse.Action]:
@@ -46,7 +46,7 @@ def test_every_library_default_the_cli_shows_exists_and_none_is_restated() -> No
     args = cli.build_parser().parse_args(["reproduce", "--out", "o"])
     assert cli.given(args, "sampler") == {} and args.balanced is None
     from teeter.experiments import Preset
-    from teeter.samplers import DEFAULT_SAMPLER
+    from teeter.scene.samplers import DEFAULT_SAMPLER
 
     assert str(args.sampler) == Preset.__dataclass_fields__["sampler"].default == DEFAULT_SAMPLER
     assert GenerateConfig().sampler == DEFAULT_SAMPLER  # the paper's groups' own (None: by the groups)
@@ -64,7 +64,7 @@ def test_sheet_cli_makes_as_many_towers_per_group_as_the_function(data: Path, tm
 
 
 def test_flag_names_are_the_cli_s_the_library_names_parameters(data: Path, tmp_path: Path, capsys) -> None:
-    from teeter.dataset import generate
+    from teeter.data.dataset import generate
 
     with pytest.raises(
         DatasetError, match=r"^`per_group` must be a whole number from 1 to 10000000 \(got 0\)$"
@@ -86,12 +86,12 @@ def test_flag_names_are_the_cli_s_the_library_names_parameters(data: Path, tmp_p
 
 
 def test_every_user_error_class_is_a_teeter_error() -> None:
-    from teeter.baselines import BaselineError
-    from teeter.models import ModelError
-    from teeter.rendering import RenderError
-    from teeter.scenes import SceneError, parse_group
+    from teeter.judge.baselines import BaselineError
+    from teeter.learn.models import ModelError
+    from teeter.learn.training import TrainError
+    from teeter.rendering.renderer import RenderError
+    from teeter.scene.tower import SceneError, parse_group
     from teeter.study import StudyError
-    from teeter.training import TrainError
 
     for cls in (BaselineError, DatasetError, ModelError, RenderError, SceneError, StudyError, TrainError):
         assert issubclass(cls, TeeterError) and issubclass(cls, ValueError), cls
@@ -103,12 +103,12 @@ def test_every_user_error_class_is_a_teeter_error() -> None:
 def test_a_bug_is_not_a_user_error_it_keeps_its_traceback(data: Path, tmp_path: Path, monkeypatch) -> None:
     """A ValueError that is no TeeterError (a numpy or pandas bug) escapes cli.main instead of
     printing as one line with exit status 2."""
-    import teeter.views
+    import teeter.data.views
 
     def broken(*args: object, **kw: object) -> list[Path]:
         return [Path(str(int("not a number")))]
 
-    monkeypatch.setattr(teeter.views, "contact_sheets", broken)
+    monkeypatch.setattr(teeter.data.views, "contact_sheets", broken)
     with pytest.raises(ValueError, match="invalid literal"):
         cli.main(["sheet", str(data), "--out", str(tmp_path / "s")])
 
@@ -116,9 +116,10 @@ def test_a_bug_is_not_a_user_error_it_keeps_its_traceback(data: Path, tmp_path: 
 def test_the_non_learning_modules_load_no_torch() -> None:
     code = (
         "import sys\n"
-        "import teeter.dataset, teeter.baselines, teeter.study, teeter.views, teeter.cli\n"
-        "import teeter.results, teeter.scoring, teeter.real, teeter.pictures\n"
-        "import teeter.trainconfig, teeter.experiments, teeter.checkpoints\n"
+        "import teeter.data.dataset, teeter.judge.baselines, teeter.study, teeter.data.views, teeter.cli\n"
+        "import teeter.experiments.results, teeter.judge.scoring, teeter.experiments.real\n"
+        "import teeter.rendering.pictures\n"
+        "import teeter.learn.trainconfig, teeter.experiments, teeter.learn.checkpoints\n"
         "teeter.cli.build_parser()\n"
         "print(sorted(m for m in sys.modules if m == 'torch' or m.startswith('torch.')))\n"
     )
@@ -195,18 +196,18 @@ def test_no_command_s_help_imports_torch() -> None:
 
 def _code_choices() -> dict[str, tuple[str, ...]]:
     """The tuple the library validates each option with, by dest ("command dest" where commands differ)."""
-    from teeter.baselines import METHODS
-    from teeter.baselines import SPLITS as HALVES
-    from teeter.camera import FRAMINGS
-    from teeter.dataset import SPLITS
+    from teeter.data.dataset import SPLITS
+    from teeter.data.export import FORMATS
+    from teeter.data.verify import LEVELS
     from teeter.experiments import PRESETS
-    from teeter.export import FORMATS
-    from teeter.models import MODEL_NAMES, TARGETS
-    from teeter.physics import ENGINES
-    from teeter.samplers import SAMPLERS
+    from teeter.judge.baselines import METHODS
+    from teeter.judge.baselines import SPLITS as HALVES
+    from teeter.learn.models import MODEL_NAMES, TARGETS
+    from teeter.learn.training import MIRRORS
+    from teeter.physics.simulation import ENGINES
+    from teeter.scene.camera import FRAMINGS
+    from teeter.scene.samplers import SAMPLERS
     from teeter.study.ratings import CANNOT_TELL_CHOICES
-    from teeter.training import MIRRORS
-    from teeter.verify import LEVELS
 
     return {
         "model": MODEL_NAMES,
@@ -267,9 +268,9 @@ def test_every_option_has_help_and_every_command_one_line_in_its_parent_s(monkey
 
 
 def test_train_help_reads_its_defaults_from_the_config_and_its_flags_work() -> None:
-    from teeter.trainconfig import TrainConfig
-    from teeter.training import train
-    from teeter.verify import DEFAULT_LEVEL
+    from teeter.data.verify import DEFAULT_LEVEL
+    from teeter.learn.trainconfig import TrainConfig
+    from teeter.learn.training import train
 
     args = cli.build_parser().parse_args(["train", "--data", "d", "--out", "o"])
     assert cli.given(args, "model", "mirror", "target", "verify", "max_train_per_group") == {}
@@ -362,9 +363,9 @@ def test_only_a_stdout_whose_reader_has_gone_counts_as_gone(tmp_path: Path) -> N
 def test_predict_into_head_ends_quietly_with_status_0(data: Path, tmp_path: Path) -> None:
     """``set -o pipefail; teeter predict ... | head -1`` with far more output than a pipe holds, so
     that head is gone while predict still writes; the status is predict's own."""
-    from teeter.checkpoints import shipped
-    from teeter.dataset import get_scene
-    from teeter.rendering import render
+    from teeter.data.dataset import get_scene
+    from teeter.learn.checkpoints import shipped
+    from teeter.rendering.renderer import render
 
     picture = tmp_path / f"tower-{'x' * 200}.png"
     scene = get_scene(data, str(load_index(data)["scene_id"].iloc[0]))

@@ -9,13 +9,13 @@ import numpy as np
 import pybullet as pb
 import pytest
 
-from teeter.camera import Camera
-from teeter.dataset import DatasetError, GenerateConfig, generate, load_card, load_index, with_look
-from teeter.physics import DENSITY, FRICTION, TAU, simulate
-from teeter.randomize import FACTORS, FULL, NEUTRAL, NONE, Randomize, RandomizeError, draw, parse
-from teeter.rendering import render
-from teeter.samplers import CUBE_OFFSET, PALETTE, CubeParams, get_sampler, sample_cubes
-from teeter.scenes import (
+from teeter.data.dataset import DatasetError, GenerateConfig, generate, load_card, load_index, with_look
+from teeter.physics.simulation import DENSITY, FRICTION, TAU, simulate
+from teeter.rendering.renderer import render
+from teeter.scene.camera import Camera
+from teeter.scene.randomize import FACTORS, FULL, NEUTRAL, NONE, Randomize, RandomizeError, draw, parse
+from teeter.scene.samplers import CUBE_OFFSET, PALETTE, CubeParams, get_sampler, sample_cubes
+from teeter.scene.tower import (
     CUBE_GROUPS,
     GROUPS,
     Block,
@@ -121,7 +121,7 @@ def _plain_bullet_stable(scene: Scene) -> bool:
 
 @pytest.mark.slow
 def test_cube_labels_agree_with_a_plain_pybullet_loop():
-    from teeter.baselines import analytic_judge
+    from teeter.judge.baselines import analytic_judge
 
     scenes = [s for name in ("2C", "3C", "4C") for s in cubes(name, 6, seed=2)]
     labels = [simulate(s).stable for s in scenes]

@@ -17,7 +17,7 @@ import pandas as pd
 import pytest
 from PIL import Image
 
-from teeter.dataset import DatasetError, GenerateConfig, generate, get_scene, load_card, load_index
+from teeter.data.dataset import DatasetError, GenerateConfig, generate, get_scene, load_card, load_index
 
 GROUPS = ("4B-2D-Uni", "6B-3D-NonUni")
 SMALL = GenerateConfig(groups=GROUPS, per_group=6, size=32, seed=11, nudges=0, sampler="calibrated")
@@ -125,7 +125,7 @@ def test_card_records_parameters_versions_counts_and_acceptance(one_worker):
 
 
 def test_stored_label_matches_a_fresh_simulation_of_the_stored_geometry(one_worker):
-    from teeter.physics import simulate
+    from teeter.physics.simulation import simulate
 
     df = load_index(one_worker)
     for _, row in df.head(4).iterrows():
@@ -273,7 +273,7 @@ def test_show_and_sheet_write_pictures_people_can_open(one_worker, tmp_path):
 
 
 def test_a_candidate_whose_label_is_no_longer_wanted_is_not_rendered(one_worker):
-    from teeter.dataset import SceneTask, make_scene
+    from teeter.data.dataset import SceneTask, make_scene
 
     row = load_index(one_worker).query("not stable").iloc[0]
     task = SceneTask(
@@ -342,9 +342,9 @@ def test_generator_settings_that_hung_or_made_bad_data_exit_2_before_writing(tmp
 def test_python_configs_are_checked_as_strictly():
     from dataclasses import replace
 
-    from teeter.dataset import check_config
-    from teeter.physics import PhysicsParams
-    from teeter.samplers import PaperParams, TowerParams
+    from teeter.data.dataset import check_config
+    from teeter.physics.simulation import PhysicsParams
+    from teeter.scene.samplers import PaperParams, TowerParams
 
     bad = [
         (replace(SMALL, per_group=2.5), "`per_group` must be a whole number from 1 to"),
@@ -487,7 +487,7 @@ def test_a_deleted_picture_is_made_again_on_rerun(one_worker, tmp_path):
 
 
 def test_the_card_and_index_record_checksums_that_verify(one_worker):
-    from teeter.verify import verify
+    from teeter.data.verify import verify
 
     card = load_card(one_worker)
     index = (one_worker / "index.parquet").read_bytes()
@@ -519,7 +519,7 @@ def test_a_flipped_bit_in_the_index_is_named(one_worker, tmp_path, offset):
 
 @pytest.mark.slow
 def test_verify_names_every_picture_that_differs_one_line_each(one_worker, tmp_path):
-    from teeter.verify import VerifyError, require_verified
+    from teeter.data.verify import VerifyError, require_verified
 
     copy = tmp_path / "damaged"
     shutil.copytree(one_worker, copy)
@@ -635,10 +635,10 @@ def test_pool_workers_end_when_the_main_generate_process_is_killed(tmp_path):
 
 
 def test_show_draws_a_stored_scene_through_the_dataset_s_own_camera(tmp_path):
-    from teeter.camera import Camera
-    from teeter.dataset import get_scene
-    from teeter.physics import simulate
-    from teeter.views import show_dataset_scene, show_scene
+    from teeter.data.dataset import get_scene
+    from teeter.data.views import show_dataset_scene, show_scene
+    from teeter.physics.simulation import simulate
+    from teeter.scene.camera import Camera
 
     data = tmp_path / "pitch12"
     low = Camera(pitch=12.0)
@@ -687,7 +687,7 @@ def test_a_mujoco_dataset_is_the_same_bytes_from_the_same_seed_and_records_its_e
     assert "--engine mujoco --early-exit" in card["command"]
     index = load_index(tmp_path / "a")
     scene = get_scene(tmp_path / "a", index["scene_id"][0])
-    from teeter.physics import simulate
+    from teeter.physics.simulation import simulate
 
     again = simulate(scene, engine="mujoco", early_exit=True)
     assert again.stable == index["stable"][0] and list(index["displacement"][0]) == again.displacement
@@ -745,7 +745,7 @@ def test_a_bad_engine_name_exits_2_with_one_line(tmp_path):
         result = run_cli(*command, "--engine", "physx")
         assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1
         assert "invalid choice: 'physx' (choose from 'bullet', 'mujoco')" in result.stderr
-    from teeter.physics import EngineError
+    from teeter.physics.simulation import EngineError
 
     with pytest.raises(EngineError, match="valid engines: bullet, mujoco"):
         generate(tmp_path / "y", GenerateConfig(engine="physx"), workers=1)

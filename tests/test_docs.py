@@ -13,7 +13,7 @@ from typing import Any
 
 import pytest
 
-from teeter.results import PAPER_SIZE_RUNS, SHOWN, headline_rows, paper_size_run, significance
+from teeter.experiments.results import PAPER_SIZE_RUNS, SHOWN, headline_rows, paper_size_run, significance
 
 ROOT = Path(__file__).resolve().parents[1]
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
@@ -61,7 +61,7 @@ def _numbers(node: Any, totals: tuple[float, ...] = ()) -> set[float]:
 def supported(path: Path) -> set[float]:
     """What a results file supports: its numbers and counts over totals (:func:`_numbers`), and
     for a file of experiment cells the headline numbers the reports compute from it
-    (:func:`teeter.results.headline_rows`: each grid's mean and its constant predictor's, the
+    (:func:`teeter.experiments.results.headline_rows`: each grid's mean and its constant predictor's, the
     paper's number beside it)."""
     data = json.loads(path.read_text())
     values = _numbers(data)
@@ -268,7 +268,7 @@ def test_every_headline_number_is_in_the_results_file_cited_beside_it(claim: tup
 
 def test_the_paper_size_run_the_docs_say_reports_quote_is_one_the_code_quotes() -> None:
     """A sentence that says what a report quotes as the paper-size run cites only the files of
-    :data:`teeter.results.PAPER_SIZE_RUNS`."""
+    :data:`teeter.experiments.results.PAPER_SIZE_RUNS`."""
     sources = {ROOT / run.source for run in PAPER_SIZE_RUNS.values()}
     said = [
         (page.name, sentence)
@@ -285,7 +285,7 @@ def test_the_paper_size_run_the_docs_say_reports_quote_is_one_the_code_quotes() 
 
 
 def test_every_framing_list_the_docs_show_is_the_one_the_camera_takes() -> None:
-    from teeter.camera import FRAMINGS
+    from teeter.scene.camera import FRAMINGS
 
     shown = [
         (page.name, m.group(0))

@@ -13,11 +13,10 @@ import pytest
 
 import teeter
 from conftest import TINY_GROUPS as GROUPS
-from teeter import paper
-from teeter.dataset import load_index
+from teeter.base.report import Table, latex_table
+from teeter.data.dataset import load_index
 from teeter.experiments import SETUPS, ExperimentConfig, Preset, reproduce, reuse_or_run
-from teeter.report import Table, latex_table
-from teeter.results import (
+from teeter.experiments.results import (
     PAPER_SIZE_RUNS,
     SHOWN,
     cell,
@@ -27,9 +26,10 @@ from teeter.results import (
     overview,
     tables,
 )
-from teeter.scenes import GROUP_NAMES
-from teeter.scoring import metrics
-from teeter.training import TrainConfig, TrainError, train, train_and_evaluate
+from teeter.judge import paper
+from teeter.judge.scoring import metrics
+from teeter.learn.training import TrainConfig, TrainError, train, train_and_evaluate
+from teeter.scene.tower import GROUP_NAMES
 
 ROOT = Path(teeter.__file__).resolve().parents[2]
 
@@ -179,7 +179,7 @@ def _cross_cell(falls: int, called_falls: int, n: int = 100) -> dict:
 
 
 def test_the_reading_names_the_base_rate_effect_only_where_the_model_carries_its_training_rate() -> None:
-    from teeter.explain import base_rate
+    from teeter.experiments.explain import base_rate
 
     # simple groups: 80 of 100 stand (20% fall); complex: 20 of 100 stand (80% fall)
     card = {
@@ -201,7 +201,7 @@ def test_the_reading_names_the_base_rate_effect_only_where_the_model_carries_its
 
 
 def test_the_reading_compares_only_recorded_settings_and_says_why_only_when_lower() -> None:
-    from teeter.explain import differences, reading, setup_of
+    from teeter.experiments.explain import differences, reading, setup_of
 
     card = {"parameters": {"sampler": "paper", "balanced": False, "size": 64, "camera": _camera()}}
     run_p = PAPER_SIZE_RUNS["paper"]

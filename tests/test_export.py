@@ -12,7 +12,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from teeter.dataset import load_card, load_index
+from teeter.data.dataset import load_card, load_index
 
 pytestmark = pytest.mark.slow  # every test reads a dataset generated once for the module (9 s)
 

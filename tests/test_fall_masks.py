@@ -9,20 +9,13 @@ import pytest
 import torch
 from PIL import Image
 
+from teeter.base.files import checksum
 from teeter.cli import main
-from teeter.dataset import GenerateConfig, generate, load_index
-from teeter.feeds import load_fall_masks
-from teeter.files import checksum
-from teeter.models import TARGETS, ModelError, build_model
-from teeter.scoring import (
-    MaskScene,
-    block_means,
-    fall_mask,
-    iou,
-    mask_scores,
-    top_blocks,
-)
-from teeter.training import TrainConfig, TrainError, load_model, refuse_other_run, train_and_evaluate
+from teeter.data.dataset import GenerateConfig, generate, load_index
+from teeter.judge.scoring import MaskScene, block_means, fall_mask, iou, mask_scores, top_blocks
+from teeter.learn.feeds import load_fall_masks
+from teeter.learn.models import TARGETS, ModelError, build_model
+from teeter.learn.training import TrainConfig, TrainError, load_model, refuse_other_run, train_and_evaluate
 
 GROUPS = ("4B-2D-Uni", "10B-2D-Uni")
 TINY_RUN = dict(model="towernet-s", epochs=1, size=32, batch_size=4, val_fraction=0.25, target="both")
@@ -127,7 +120,7 @@ def test_decoder_gives_one_logit_and_a_map_the_input_size(size: int) -> None:
 
 def test_batchnorm_recalibration_reaches_the_decoder() -> None:
     """Validation recomputes batch-norm statistics with a plain forward pass; the decoder's too."""
-    from teeter.training import recalibrate_batchnorm
+    from teeter.learn.training import recalibrate_batchnorm
 
     torch.manual_seed(0)
     net, _ = build_model("towernet-s", target="both")
@@ -291,7 +284,7 @@ def test_mask_scores_first_block_and_missing_baseline() -> None:
 
 def test_experiment_report_shows_the_fall_masks(masked: Path, tmp_path: Path) -> None:
     from teeter.experiments import SETUPS, ExperimentConfig, run_setup
-    from teeter.results import write_report
+    from teeter.experiments.results import write_report
 
     out = tmp_path / "exp"
     ec = ExperimentConfig(data=str(masked), out=str(out), progress=False, **TINY_RUN)

@@ -13,10 +13,10 @@ import torch
 from PIL import Image
 
 from conftest import TINY_GROUPS as GROUPS
-from teeter.dataset import GenerateConfig, generate, load_index
-from teeter.errors import TeeterError
-from teeter.feeds import ShardStream, TowerDataset, decode_image, load_images
-from teeter.shards import shard_paths, write_shards
+from teeter.base.errors import TeeterError
+from teeter.data.dataset import GenerateConfig, generate, load_index
+from teeter.data.shards import shard_paths, write_shards
+from teeter.learn.feeds import ShardStream, TowerDataset, decode_image, load_images
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 

@@ -1,9 +1,9 @@
-"""teeter.identity: the one comparison behind every "is this the same run" refusal."""
+"""teeter.base.identity: the one comparison behind every "is this the same run" refusal."""
 
 from __future__ import annotations
 
-from teeter.dataset import GenerateConfig
-from teeter.identity import differ, differing
+from teeter.base.identity import differ, differing
+from teeter.data.dataset import GenerateConfig
 
 
 def test_nested_settings_are_named_dotted_and_sorted() -> None:

@@ -1,5 +1,5 @@
 """The model zoo: every model runs, pretrained weights load from a file or the torch cache or fail clearly;
-the Python API around trained models (load_model, teeter.models.get, teeter.predict, dir(teeter))."""
+the Python API around trained models (load_model, teeter.learn.models.get, teeter.predict, dir(teeter))."""
 
 from __future__ import annotations
 
@@ -14,12 +14,12 @@ import torchvision
 import teeter
 from conftest import TINY_GROUPS
 from teeter import cli
-from teeter.checkpoints import ENV, CheckpointError
-from teeter.dataset import load_index
-from teeter.errors import TeeterError
-from teeter.feeds import TowerDataset, decode_image
-from teeter.models import MODEL_NAMES, ModelError, StabilityNet, build_model, weights_file
-from teeter.training import TrainedModel, predict_images
+from teeter.base.errors import TeeterError
+from teeter.data.dataset import load_index
+from teeter.learn.checkpoints import ENV, CheckpointError
+from teeter.learn.feeds import TowerDataset, decode_image
+from teeter.learn.models import MODEL_NAMES, ModelError, StabilityNet, build_model, weights_file
+from teeter.learn.training import TrainedModel, predict_images
 
 
 @pytest.mark.parametrize("name", MODEL_NAMES)
@@ -100,7 +100,7 @@ def test_cli_rejects_a_bad_model_with_exit_2(tmp_path: Path, capsys: pytest.Capt
     assert all(f"'{name}'" in err for name in MODEL_NAMES)
 
 
-# --- the Python API: loaded models, teeter.models.get, teeter.predict, dir(teeter) ----------
+# --- the Python API: loaded models, teeter.learn.models.get, teeter.predict, dir(teeter) ----------
 
 
 @pytest.fixture
@@ -142,18 +142,18 @@ def test_a_loaded_model_is_a_named_object_that_still_unpacks_as_net_and_record(
 
 
 def test_models_get_loads_a_shipped_model_by_name_and_lists_them_for_another(registry: Path) -> None:
-    got = teeter.models.get("paper")
+    got = teeter.learn.models.get("paper")
     assert isinstance(got, TrainedModel) and got.info["path"] == str(registry / "paper.pt")
     for wrong in ("papr", str(registry / "run")):  # a run folder is teeter.load_model's
         with pytest.raises(CheckpointError, match="shipped models: paper") as e:
-            teeter.models.get(wrong)
+            teeter.learn.models.get(wrong)
         assert "\n" not in str(e.value)
 
 
 def test_dir_teeter_lists_the_public_api_without_importing_torch() -> None:
     code = (
         "import sys, teeter\nprint(' '.join(dir(teeter)))\nprint(' '.join(teeter.__all__))\n"
-        "print(teeter.checkpoints.shipped()['paper'].name)\n"  # a module reached as an attribute
+        "print(teeter.learn.checkpoints.shipped()['paper'].name)\n"  # a module reached as an attribute
         "print(any(m == 'torch' or m.startswith('torch.') for m in sys.modules))\n"
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
@@ -170,7 +170,8 @@ def test_dir_teeter_lists_the_public_api_without_importing_torch() -> None:
         "load_model",
         "predict",
     }
-    assert wanted | {"versions", "__version__", "models", "checkpoints"} <= names
+    stages = {"scene", "physics", "rendering", "data", "learn", "judge"}
+    assert wanted | {"versions", "__version__"} | stages <= names
     assert wanted <= set(public.split()) and {"Any", "import_module", "lru_cache"}.isdisjoint(names)
     assert torch_loaded == "False"
     for name in public.split():

@@ -15,10 +15,10 @@ import pandas as pd
 import pytest
 
 from teeter import cli
-from teeter.checkpoints import ship, shipped
-from teeter.dataset import GenerateConfig, generate, load_index
+from teeter.data.dataset import GenerateConfig, generate, load_index
 from teeter.experiments import PhotoPreset, reproduce_photo
-from teeter.training import SizeWarning, predict_images
+from teeter.learn.checkpoints import ship, shipped
+from teeter.learn.training import SizeWarning, predict_images
 
 TINY = PhotoPreset(per_group=4, render_size=32, size=32, epochs=1, notes="tiny")
 

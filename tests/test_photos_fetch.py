@@ -23,9 +23,9 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from teeter.checkpoints import shipped
-from teeter.photos import MANIFEST, VLM_NAMES
-from teeter.real import load_photos
+from teeter.experiments.photos import MANIFEST, VLM_NAMES
+from teeter.experiments.real import load_photos
+from teeter.learn.checkpoints import shipped
 
 SHARED = Path(
     os.environ.get("TEETER_REAL_PHOTOS")
@@ -264,6 +264,6 @@ def test_a_checkout_of_the_pinned_commit_gives_the_shared_folder(tmp_path: Path)
 
 
 def test_fetching_loads_no_torch() -> None:
-    code = "import sys, teeter.photos, teeter.cli\nprint('torch' in sys.modules)\n"
+    code = "import sys, teeter.experiments.photos, teeter.cli\nprint('torch' in sys.modules)\n"
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert done.stdout.strip() == "False"

@@ -6,7 +6,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from teeter.physics import (
+from teeter.physics.simulation import (
     ENGINES,
     PhysicsParams,
     SimResult,
@@ -16,8 +16,8 @@ from teeter.physics import (
     run_world,
     simulate,
 )
-from teeter.samplers import SAMPLERS, PaperParams, get_sampler
-from teeter.scenes import Block, Scene, block_rng, boxes_overlap, parse_group
+from teeter.scene.samplers import SAMPLERS, PaperParams, get_sampler
+from teeter.scene.tower import Block, Scene, block_rng, boxes_overlap, parse_group
 
 LYING = (0.0, math.sqrt(0.5), 0.0, math.sqrt(0.5))
 """Long axis along x: a 0.6 m wide, 0.2 m tall plank across the image."""
@@ -134,7 +134,7 @@ def test_per_block_labels_match_a_plain_pybullet_loop(xs, moving):
 
 
 def test_first_moved_is_every_block_at_the_earliest_time():
-    from teeter.physics import first_moved
+    from teeter.physics.simulation import first_moved
 
     assert first_moved([None, 0.31, 0.12, 0.12, float("nan")]) == [2, 3]
     assert first_moved([None, None]) == [] and first_moved([]) == []
@@ -183,7 +183,7 @@ def test_mujocos_support_edges_sit_a_quarter_millimetre_inside_bullets():
 
 
 def test_the_mujoco_engine_leaves_towers_near_the_edge_to_bullet_and_labels_the_rest_itself():
-    from teeter.physics import MUJOCO, refereed
+    from teeter.physics.simulation import MUJOCO, refereed
 
     pytest.importorskip("mujoco")
     knife, far = stack([0.0, 0.3 - MUJOCO.referee / 2]), stack([0.0, 0.3 - 2 * MUJOCO.referee])
@@ -199,8 +199,8 @@ def test_the_edge_inset_narrows_only_the_horizontal_sides_and_keeps_mass_and_ine
     mujoco = pytest.importorskip("mujoco")
     from dataclasses import replace
 
-    from teeter._mujoco import mjcf
-    from teeter.physics import GRAVITY, MUJOCO
+    from teeter.physics.mujoco_world import mjcf
+    from teeter.physics.simulation import GRAVITY, MUJOCO
 
     lying, upright = plank(0.0, 0), Block(UNI, (0.0, 0.0, 0.5))
     plain, inset = (
@@ -250,11 +250,11 @@ def test_same_scene_same_result_whatever_ran_before(engine):
 def test_a_block_slides_at_the_effective_friction_of_a_quarter_in_both_engines(engine):
     # a plank pushed to 2 m/s slides x(t) = 2 t - mu g t^2 / 2: 0.604 m by 0.4 s at mu = 0.25
     # (what pybullet's product of the two 0.5s gives), 0.408 m at mu = 0.5
-    from teeter.physics import open_world
+    from teeter.physics.simulation import open_world
 
     world = open_world(engine, Scene([plank(0.0, 0)]))
     if engine == "bullet":
-        from teeter._bullet import pb
+        from teeter.physics.bullet_world import pb
 
         pb.resetBaseVelocity(world.ids[0], [2.0, 0, 0], [0, 0, 0], physicsClientId=world.cid)
     else:
@@ -325,8 +325,8 @@ def test_nudges_stay_free_of_interpenetration_and_flag_a_knife_edge_tower():
 )
 def test_mujoco_refuses_settings_it_cannot_honour_wherever_it_is_called(params, message):
     pytest.importorskip("mujoco")
-    from teeter.dataset import GenerateConfig, check_config
-    from teeter.physics import EngineError
+    from teeter.data.dataset import GenerateConfig, check_config
+    from teeter.physics.simulation import EngineError
 
     with pytest.raises(EngineError, match=message):
         simulate(stack([0.0]), params, engine="mujoco")
@@ -336,7 +336,7 @@ def test_mujoco_refuses_settings_it_cannot_honour_wherever_it_is_called(params, 
 
 
 def test_row_norms_are_numpys_norms_bit_for_bit():
-    from teeter.physics import row_norms
+    from teeter.physics.simulation import row_norms
 
     rng = np.random.default_rng(3)
     for a in (rng.normal(size=(14, 3)), rng.normal(size=(10, 6))[:, 3:], 1e-9 * rng.normal(size=(4, 3))):
@@ -355,7 +355,7 @@ def test_the_record_is_asdict_and_shares_no_list_with_the_result(engine):
 
 def test_the_engine_table_is_read_without_loading_an_engine_and_each_module_builds_on_the_protocol():
     """Checking an engine, its label settings and its card need no engine module but the one that
-    opens a world; the engine modules and physics import no other way round (teeter.protocol)."""
+    opens a world; the engine modules and physics import no other way round (teeter.physics.protocol)."""
     import ast
     import subprocess
     import sys
@@ -363,23 +363,30 @@ def test_the_engine_table_is_read_without_loading_an_engine_and_each_module_buil
 
     code = (
         "import sys\n"
-        "from teeter.physics import ENGINES, PhysicsParams, check_engine, engine_settings\n"
+        "from teeter.physics.simulation import ENGINES, PhysicsParams, check_engine, engine_settings\n"
         "check_engine('bullet', PhysicsParams()); print(engine_settings('bullet'), sorted(ENGINES))\n"
-        "engines = ('pybullet', 'mujoco', 'teeter._bullet', 'teeter._mujoco')\n"
+        "engines = ('pybullet', 'mujoco', 'teeter.physics.bullet_world', 'teeter.physics.mujoco_world')\n"
         "print(sorted(m for m in sys.modules if m in engines))\n"
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert done.stdout.splitlines() == ["None ['bullet', 'mujoco']", "[]"], done.stdout
     import teeter
 
-    for module in ("_bullet", "_mujoco"):
-        tree = ast.parse((Path(teeter.__file__).parent / f"{module}.py").read_text())
-        imported = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.level == 1}
-        assert imported <= {"errors", "protocol", "scenes"}, (module, imported)
+    for module in ("bullet_world", "mujoco_world"):
+        tree = ast.parse((Path(teeter.__file__).parent / "physics" / f"{module}.py").read_text())
+        imported = {
+            n.module
+            for n in ast.walk(tree)
+            if isinstance(n, ast.ImportFrom) and n.module.startswith("teeter")
+        }
+        assert imported <= {"teeter.base.errors", "teeter.physics.protocol", "teeter.scene.tower"}, (
+            module,
+            imported,
+        )
 
 
 def test_every_engine_opens_its_world_through_the_table(engine):
-    from teeter.engines import ENGINES as TABLE
+    from teeter.physics.engines import ENGINES as TABLE
 
     world = TABLE[engine].module().open_world(stack([0.0, 0.35]), PhysicsParams())
     try:

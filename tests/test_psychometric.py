@@ -7,7 +7,7 @@ import pandas as pd
 import pytest
 from PIL import Image
 
-from teeter.psychometric import PsychometricError, curve, curve_of, from_records, join, plot, records
+from teeter.judge.psychometric import PsychometricError, curve, curve_of, from_records, join, plot, records
 
 Z2 = 1.959963984540054**2
 

@@ -1,6 +1,6 @@
-"""Scoring real photos (teeter.real, `teeter experiment real`) on a tiny folder of teeter's own
+"""Scoring real photos (teeter.experiments.real, `teeter experiment real`) on a tiny folder of teeter's own
 pictures with made-up labels and made-up people's and VLMs' answers, through the shipped `paper`
-model; the one picture preprocessing (teeter.pictures); and every bad photo folder.
+model; the one picture preprocessing (teeter.rendering.pictures); and every bad photo folder.
 
 The shared photos (../shared/real/lerer-photos) are not needed here; docs/real.md reports them."""
 
@@ -18,10 +18,10 @@ import pytest
 from PIL import Image
 
 from teeter import cli
-from teeter.dataset import GenerateConfig, generate, load_index
-from teeter.pictures import decode
-from teeter.real import PhotoError, evaluate_photos, load_photos
-from teeter.training import SizeWarning, predict_images
+from teeter.data.dataset import GenerateConfig, generate, load_index
+from teeter.experiments.real import PhotoError, evaluate_photos, load_photos
+from teeter.learn.training import SizeWarning, predict_images
+from teeter.rendering.pictures import decode
 
 NAMES = [f"t{i}.png" for i in range(1, 9)]
 FALLS = [1, 1, 1, 0, 0, 0, 0, 1]

@@ -20,9 +20,9 @@ import pytest
 import torch
 
 from teeter import cli
-from teeter.dataset import load_card, load_index
-from teeter.files import checksum
-from teeter.shards import write_shards
+from teeter.base.files import checksum
+from teeter.data.dataset import load_card, load_index
+from teeter.data.shards import write_shards
 
 # --- every subcommand, a bad --out and a bad input ------------------------------------------
 
@@ -110,7 +110,7 @@ def inputs(data: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, st
     index = load_index(data)
     sid = index["scene_id"].iloc[0]
     scene = root / "scene.json"
-    from teeter.dataset import get_scene
+    from teeter.data.dataset import get_scene
 
     scene.write_text(get_scene(data, sid).to_json())
     test = index[index["split"] == "test"]
@@ -244,7 +244,7 @@ def test_a_failed_study_export_leaves_no_temp_file(inputs: dict[str, str], tmp_p
 
     target = tmp_path / "answers.csv"
     target.mkdir()
-    from teeter.errors import TeeterError
+    from teeter.base.errors import TeeterError
 
     with pytest.raises((OSError, TeeterError)):
         export_csv(inputs["{DB}"], target)
@@ -288,7 +288,7 @@ def test_train_never_writes_into_a_folder_holding_files_named_like_a_run_s(
 def test_a_run_killed_before_its_first_epoch_ended_starts_again(data: Path, tmp_path: Path, capsys) -> None:
     """config.json alone (written before the first epoch) is this run's own: trained, not refused;
     the same folder then refuses other settings."""
-    from teeter.training import TrainConfig, train
+    from teeter.learn.training import TrainConfig, train
 
     cfg = TrainConfig(data=str(data), out=str(tmp_path / "run"), model="towernet-s", epochs=1, size=16)
     train(cfg, progress=False)
@@ -423,7 +423,7 @@ def test_a_same_size_change_in_a_test_picture_stops_train_before_it_writes_anyth
 ) -> None:
     """The fast check (the default) reads every picture's bytes against its SHA-256, so a picture
     training would read only after its last epoch (the test half's) stops it before the first."""
-    from teeter.verify import verify
+    from teeter.data.verify import verify
 
     copy = tmp_path / "changed"
     shutil.copytree(data, copy, ignore=shutil.ignore_patterns("cache"))
@@ -447,8 +447,8 @@ def test_verify_full_finds_a_picture_that_matches_its_digest_but_does_not_decode
     """A picture replaced by bytes that are no PNG, with the index and card given their digests."""
     import hashlib
 
-    from teeter.files import checksum
-    from teeter.verify import verify
+    from teeter.base.files import checksum
+    from teeter.data.verify import verify
 
     copy = tmp_path / "replaced"
     shutil.copytree(data, copy, ignore=shutil.ignore_patterns("cache"))
@@ -492,7 +492,7 @@ def test_the_cache_decodes_a_replaced_picture_again(data: Path, tmp_path: Path) 
     by the index's digests, serves the new pixels, not the stale ones."""
     import hashlib
 
-    from teeter.feeds import decode_image, load_images
+    from teeter.learn.feeds import decode_image, load_images
 
     copy = tmp_path / "ds"
     shutil.copytree(data, copy, ignore=shutil.ignore_patterns("cache"))
@@ -575,8 +575,8 @@ def flip_a_byte_that_still_decodes(shard: Path, split: str = "train") -> str:
 def test_a_flipped_byte_in_a_shard_picture_stops_training_and_verify_names_it(
     data: Path, tmp_path: Path, capsys
 ) -> None:
-    from teeter.shards import iter_shards
-    from teeter.verify import VerifyError
+    from teeter.data.shards import iter_shards
+    from teeter.data.verify import VerifyError
 
     shards = tmp_path / "shards"
     paths = write_shards(data, shards, per_shard=8, masks=True)

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from teeter.camera import Camera, CameraError, matrices, to_pixels
-from teeter.pictures import picture_record
-from teeter.rendering import BACKGROUND_RGBA, render
-from teeter.scenes import Block, Scene
+from teeter.rendering.pictures import picture_record
+from teeter.rendering.renderer import BACKGROUND_RGBA, render
+from teeter.scene.camera import Camera, CameraError, matrices, to_pixels
+from teeter.scene.tower import Block, Scene
 
 LYING = (0.0, math.sqrt(0.5), 0.0, math.sqrt(0.5))
 
@@ -82,8 +82,8 @@ def test_out_of_range_size_is_refused():
 
 
 def tall_tower() -> Scene:
-    from teeter.samplers import sample_paper
-    from teeter.scenes import block_rng, parse_group
+    from teeter.scene.samplers import sample_paper
+    from teeter.scene.tower import block_rng, parse_group
 
     g = parse_group("14B-2D-Uni")
     return max((sample_paper(g, block_rng(0, g, k)) for k in range(6)), key=lambda s: s.bounds()[1][2])
@@ -202,7 +202,7 @@ def test_cli_refuses_bad_camera_values_with_one_line_and_status_2(tmp_path, comm
 
 
 def test_the_fall_mask_is_the_block_mask_restricted_to_the_moving_blocks():
-    from teeter.rendering import fall_mask
+    from teeter.rendering.renderer import fall_mask
 
     scene = Scene(
         [
@@ -223,8 +223,8 @@ def test_the_fall_mask_is_the_block_mask_restricted_to_the_moving_blocks():
 
 
 def test_show_puts_the_fall_mask_beside_the_picture_and_the_final_state(tmp_path):
-    from teeter.physics import final_scene, simulate
-    from teeter.views import FALL_RGB, outcome_panels, show_scene
+    from teeter.data.views import FALL_RGB, outcome_panels, show_scene
+    from teeter.physics.simulation import final_scene, simulate
 
     scene = Scene([Block((0.6, 0.2, 0.2), (0.0, 0.0, 0.1)), Block((0.6, 0.2, 0.2), (0.35, 0.0, 0.3))])
     sim = simulate(scene)
@@ -244,10 +244,10 @@ def test_show_puts_the_fall_mask_beside_the_picture_and_the_final_state(tmp_path
 def looked_scenes() -> list[Scene]:
     """Pictures that differ in every way the renderer does: plain wood, a tall tower, painted
     cubes on cloth with a full random look, and wood towers with a random look."""
-    from teeter.dataset import with_look
-    from teeter.randomize import FULL, draw
-    from teeter.samplers import get_sampler, sample_cubes
-    from teeter.scenes import CUBE_GROUPS, block_rng, look_rng, parse_group
+    from teeter.data.dataset import with_look
+    from teeter.scene.randomize import FULL, draw
+    from teeter.scene.samplers import get_sampler, sample_cubes
+    from teeter.scene.tower import CUBE_GROUPS, block_rng, look_rng, parse_group
 
     cube, wood = CUBE_GROUPS[2], parse_group("6B-3D-NonUni")
     cloth = with_look(
@@ -256,7 +256,7 @@ def looked_scenes() -> list[Scene]:
         get_sampler("cubes").camera,
         "cloth",
     )
-    from teeter.samplers import sample_paper
+    from teeter.scene.samplers import sample_paper
 
     looked = with_look(
         sample_paper(wood, block_rng(0, wood, 2)), draw(FULL, look_rng(0, wood, 2)), Camera(), "wood"
@@ -270,7 +270,7 @@ def pictures(scenes: list[Scene], size: int = 64) -> list[bytes]:
 
 def fresh_pictures(scenes: list[Scene], size: int = 64) -> list[bytes]:
     """Each picture from a client made for it alone, as every picture was before clients were kept."""
-    from teeter import rendering
+    from teeter.rendering import renderer as rendering
 
     out = []
     for s in scenes:
@@ -281,7 +281,7 @@ def fresh_pictures(scenes: list[Scene], size: int = 64) -> list[bytes]:
 
 
 def test_the_kept_render_client_draws_the_bytes_of_a_fresh_client_in_any_order():
-    from teeter import rendering
+    from teeter.rendering import renderer as rendering
 
     scenes = looked_scenes()
     fresh = fresh_pictures(scenes)
@@ -293,7 +293,7 @@ def test_the_kept_render_client_draws_the_bytes_of_a_fresh_client_in_any_order()
 
 
 def test_the_kept_render_client_resets_without_changing_a_byte(monkeypatch):
-    from teeter import rendering
+    from teeter.rendering import renderer as rendering
 
     scenes = looked_scenes()
     fresh = fresh_pictures(scenes)
@@ -304,7 +304,7 @@ def test_the_kept_render_client_resets_without_changing_a_byte(monkeypatch):
 def _child_picture(scene: Scene) -> tuple[int, int, bytes]:
     import os
 
-    from teeter import rendering
+    from teeter.rendering import renderer as rendering
 
     data = pictures([scene])[0]
     return os.getpid(), rendering._client().pid, data
@@ -314,7 +314,7 @@ def test_a_forked_process_makes_its_own_render_client_and_the_same_bytes():
     import multiprocessing
     import os
 
-    from teeter import rendering
+    from teeter.rendering import renderer as rendering
 
     scene = looked_scenes()[2]
     here = pictures([scene])[0]
@@ -330,7 +330,7 @@ def test_threads_draw_with_their_own_clients_at_once():
     import threading
     from concurrent.futures import ThreadPoolExecutor
 
-    from teeter import rendering
+    from teeter.rendering import renderer as rendering
 
     scenes = looked_scenes()
     fresh = fresh_pictures(scenes)
@@ -350,7 +350,7 @@ def test_threads_draw_with_their_own_clients_at_once():
 def test_a_render_client_disconnects_when_it_goes_and_only_in_its_own_process():
     import pybullet as pb
 
-    from teeter import rendering
+    from teeter.rendering import renderer as rendering
 
     client = rendering._RenderClient()
     cid = client.cid
@@ -370,8 +370,8 @@ def test_the_camera_matrices_are_pybullets_bit_for_bit_without_pybullet():
     import subprocess
     import sys
 
-    from teeter._bullet import pb
-    from teeter.camera import projection_matrix, view_matrix
+    from teeter.physics.bullet_world import pb
+    from teeter.scene.camera import projection_matrix, view_matrix
 
     rng = np.random.default_rng(11)
     for _ in range(3000):
@@ -382,7 +382,8 @@ def test_the_camera_matrices_are_pybullets_bit_for_bit_without_pybullet():
             fov, 1.0, 0.05, 100.0
         )
     code = (
-        "import sys, teeter.camera, teeter.statics\nprint(sorted(m for m in sys.modules if 'bullet' in m))\n"
+        "import sys, teeter.scene.camera, teeter.physics.statics\n"
+        "print(sorted(m for m in sys.modules if 'bullet' in m))\n"
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert done.stdout.strip() == "[]"

@@ -1,5 +1,6 @@
 """The README's set-up commands are what CI runs."""
 
+import json
 import os
 import shutil
 import subprocess
@@ -148,33 +149,65 @@ def test_the_stages_import_one_way_and_one_upward_import_breaks_the_contract(tmp
     (copy / "src").mkdir(parents=True)
     shutil.copy(ROOT / "pyproject.toml", copy / "pyproject.toml")
     shutil.copytree(ROOT / "src" / "teeter", copy / "src" / "teeter", ignore=shutil.ignore_patterns("*.pt"))
-    scenes = copy / "src" / "teeter" / "scenes.py"
+    scenes = copy / "src" / "teeter" / "scene" / "tower.py"
     scenes.write_text(
-        scenes.read_text() + "\n\ndef _up():\n    from . import dataset  # a lower stage reaching up\n"
+        scenes.read_text() + "\n\ndef _up():\n    from teeter.data import dataset  # reaching up\n"
     )
     broken = _lint_imports(copy, copy / "src")
-    assert broken.returncode != 0 and "teeter.scenes is not allowed to import teeter.dataset" in broken.stdout
+    assert (
+        broken.returncode != 0
+        and "teeter.scene is not allowed to import teeter.data" in broken.stdout
+        and "teeter.scene.tower -> teeter.data.dataset" in broken.stdout
+    )
 
 
 def test_every_module_has_its_place_in_the_layers() -> None:
+    """No module left flat in the package; each stage a layer of the contract and a row of
+    docs/architecture.md's map naming every module it holds (the command line and the study, which
+    hold one module per command or page, name theirs in the module table)."""
     tomllib = pytest.importorskip("tomllib")
 
     contract = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["importlinter"]["contracts"][0]
     placed = {m.strip() for layer in contract["layers"] for m in layer.replace("|", ":").split(":")}
     package = ROOT / "src" / "teeter"
-    modules = {f"teeter.{p.stem}" for p in package.glob("*.py") if p.stem not in ("__init__", "__main__")}
-    modules |= {f"teeter.{p.name}" for p in package.iterdir() if (p / "__init__.py").is_file()}
-    assert modules - placed == set(), (
-        "a new module needs its layer in pyproject.toml and docs/architecture.md"
+    assert {p.name for p in package.glob("*.py")} == {"__init__.py", "__main__.py"}, (
+        "a module belongs in the subpackage of its stage"
     )
+    stages = {p.name for p in package.iterdir() if (p / "__init__.py").is_file()}
+    assert {f"teeter.{s}" for s in stages} == placed, "a new stage needs its layer in pyproject.toml"
     table = (
         (ROOT / "docs" / "architecture.md")
         .read_text()
-        .split("| layer | modules | holds |")[1]
+        .split("| layer | package | modules | holds |")[1]
         .split("\n\n")[0]
     )
-    assert {
-        m
-        for m in modules
-        if f"`{m.removeprefix('teeter.')}`" not in table and f"`{m.removeprefix('teeter.')}/`" not in table
-    } == set()
+    rows = {row.split("|")[2].strip().strip("`"): row for row in table.splitlines()[2:]}
+    assert set(rows) == {f"teeter.{s}" for s in stages}
+    for stage in stages - {"cli", "study"}:
+        held = {p.stem for p in (package / stage).glob("*.py") if p.stem != "__init__"}
+        held |= {f"{p.name}/" for p in (package / stage).iterdir() if (p / "__init__.py").is_file()}
+        assert {m for m in held if f"`{m}`" not in rows[f"teeter.{stage}"]} == set(), stage
+
+
+def test_every_old_flat_path_still_imports_the_module_at_its_new_home_with_a_warning() -> None:
+    code = (
+        "import importlib, json, sys, warnings\n"
+        "from teeter.base.moved import MOVED\n"
+        "out = {}\n"
+        "for old, new in MOVED.items():\n"
+        "    with warnings.catch_warnings(record=True) as caught:\n"
+        "        warnings.simplefilter('always')\n"
+        "        module = importlib.import_module(f'teeter.{old}')\n"
+        "    said = [str(w.message) for w in caught if w.category is DeprecationWarning]\n"
+        "    out[old] = [module is sys.modules[f'teeter.{new}'], said]\n"
+        "from teeter.scoring import wilson\n"
+        "from teeter.judge.scoring import wilson as home\n"
+        "out['from-import'] = wilson is home\n"
+        "print(json.dumps(out))\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    out = json.loads(done.stdout)
+    assert out.pop("from-import") is True
+    for old, (same, said) in out.items():
+        assert same, old
+        assert len(said) == 1 and said[0].startswith(f"teeter.{old} moved to teeter."), (old, said)

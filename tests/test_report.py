@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from teeter import paper
-from teeter.report import Figure, Heading, Paragraph, Table, html, latex_table, markdown, percent, write
+from teeter.base.report import Figure, Heading, Paragraph, Table, html, latex_table, markdown, percent, write
+from teeter.judge import paper
 
 
 def test_the_same_blocks_render_to_markdown_and_html(tmp_path: Path) -> None:

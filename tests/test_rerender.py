@@ -6,11 +6,11 @@ import sys
 
 import pytest
 
-from teeter.baselines import evaluate
-from teeter.camera import Camera
-from teeter.dataset import DatasetError, GenerateConfig, generate, load_card, load_index
-from teeter.rerender import rerender
-from teeter.verify import verify
+from teeter.data.dataset import DatasetError, GenerateConfig, generate, load_card, load_index
+from teeter.data.rerender import rerender
+from teeter.data.verify import verify
+from teeter.judge.baselines import evaluate
+from teeter.scene.camera import Camera
 
 GROUPS = ("4B-3D-Uni", "6B-2D-NonUni")
 SOURCE = GenerateConfig(groups=GROUPS, per_group=4, size=32, seed=2, nudges=0, mask=True)
@@ -123,7 +123,7 @@ def test_an_index_made_before_fall_masks_still_verifies_and_gains_them(source, t
 
     import pyarrow.parquet as pq
 
-    from teeter.files import checksum
+    from teeter.base.files import checksum
 
     old = tmp_path / "old"
     shutil.copytree(source, old)
@@ -149,8 +149,8 @@ def test_each_fall_mask_is_its_block_mask_restricted_to_the_moved_blocks(source)
     import numpy as np
     from PIL import Image
 
-    from teeter.baselines import analytic_judge
-    from teeter.scenes import scene_from_dict
+    from teeter.judge.baselines import analytic_judge
+    from teeter.scene.tower import scene_from_dict
 
     df = load_index(source)
     assert {0} < set(df["n_moved"])

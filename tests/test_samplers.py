@@ -7,10 +7,10 @@ import statistics
 import numpy as np
 import pytest
 
-from teeter.baselines import analytic_judge
-from teeter.dataset import GenerateConfig
-from teeter.physics import simulate
-from teeter.samplers import (
+from teeter.data.dataset import GenerateConfig
+from teeter.judge.baselines import analytic_judge
+from teeter.physics.simulation import simulate
+from teeter.scene.samplers import (
     SAMPLERS,
     PaperParams,
     SamplerError,
@@ -20,7 +20,7 @@ from teeter.samplers import (
     sample_paper,
     tower_structure,
 )
-from teeter.scenes import (
+from teeter.scene.tower import (
     BLOCK_COUNTS,
     GROUP_NAMES,
     GROUPS,

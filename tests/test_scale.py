@@ -22,7 +22,7 @@ import pytest
 from PIL import Image
 
 from teeter.cli import main
-from teeter.dataset import (
+from teeter.data.dataset import (
     DatasetError,
     GenerateConfig,
     SceneTask,
@@ -31,7 +31,7 @@ from teeter.dataset import (
     make_scene,
     ordered_results,
 )
-from teeter.shards import iter_shards, shard_paths, write_shards
+from teeter.data.shards import iter_shards, shard_paths, write_shards
 
 distributed = pytest.importorskip("distributed", reason="needs dask[distributed]")
 
@@ -420,7 +420,7 @@ def test_shards_write_to_and_read_from_an_fsspec_url(local):
 
 def test_shard_stream_gives_every_scene_as_training_prepares_it(local, tmp_path):
     torch = pytest.importorskip("torch")
-    from teeter.feeds import ShardStream, decode_image
+    from teeter.learn.feeds import ShardStream, decode_image
 
     write_shards(local, tmp_path / "s", per_shard=4)
     paths = shard_paths(tmp_path / "s")
@@ -442,7 +442,7 @@ def test_shard_stream_gives_every_scene_as_training_prepares_it(local, tmp_path)
 
 
 def test_shard_stream_shuffles_by_seed_and_epoch_and_keeps_each_scene_once(local, tmp_path):
-    from teeter.feeds import ShardStream
+    from teeter.learn.feeds import ShardStream
 
     write_shards(local, tmp_path / "s", per_shard=2)
     stream = ShardStream(shard_paths(tmp_path / "s"), size=16, ids=True, shuffle=True, buffer=3, seed=4)
@@ -466,7 +466,7 @@ def test_shards_mix_the_groups_so_every_shard_holds_each(local, tmp_path):
 
 
 def test_shard_stream_interleaves_shards_so_batches_mix_the_groups(local, tmp_path):
-    from teeter.feeds import ShardStream
+    from teeter.learn.feeds import ShardStream
 
     write_shards(local, tmp_path / "s", per_shard=6, mix_groups=False)  # one group per shard
     paths = shard_paths(tmp_path / "s")
@@ -479,8 +479,8 @@ def test_shard_stream_interleaves_shards_so_batches_mix_the_groups(local, tmp_pa
 @pytest.mark.parametrize("workers", [0, 2])
 def test_an_epoch_from_shards_is_every_fit_scene_once_in_full_batches(local, tmp_path, workers):
     torch = pytest.importorskip("torch")
-    from teeter.feeds import Dist, ShardSource
-    from teeter.training import TrainConfig
+    from teeter.learn.feeds import Dist, ShardSource
+    from teeter.learn.training import TrainConfig
 
     write_shards(local, tmp_path / "s", per_shard=2)
     cfg = TrainConfig(data=str(tmp_path / "s"), out="", size=16, batch_size=4, val_fraction=0.2)
@@ -525,7 +525,7 @@ def test_train_from_shards_bad_input_is_one_line_and_exit_2(local, tmp_path, cap
 
 DRIVER = """
 import sys
-from teeter.training import TrainConfig, end_distributed, train
+from teeter.learn.training import TrainConfig, end_distributed, train
 
 cfg = TrainConfig(data=sys.argv[1], out=sys.argv[2], model="towernet-s", epochs=2, size=16, batch_size=2,
                   device="cpu", val_fraction=0.25)
@@ -544,7 +544,7 @@ def test_torchrun_two_processes_on_uneven_shards_step_together_and_resume_exactl
     on both, one writer, the validation scenes of one process, and a run stopped after one epoch
     and resumed ends with the weights of a run never stopped."""
     torch = pytest.importorskip("torch")
-    from teeter.feeds import in_validation
+    from teeter.learn.feeds import in_validation
 
     write_shards(local, tmp_path / "s", per_shard=5, masks=False)  # shards of 5, 5 and 2 scenes
     driver = tmp_path / "driver.py"
@@ -615,7 +615,7 @@ def test_shards_refuse_a_dataset_whose_pictures_changed_size(local, tmp_path, ca
 
 
 def test_shards_refuse_a_same_size_change_and_leave_the_old_shards_as_they_were(local, tmp_path):
-    from teeter.verify import VerifyError
+    from teeter.data.verify import VerifyError
 
     copy, images = damaged_copy(local, tmp_path)
     out = tmp_path / "s"
@@ -637,7 +637,7 @@ def test_shards_refuse_a_same_size_change_and_leave_the_old_shards_as_they_were(
 def test_shards_refuse_a_picture_that_does_not_decode(local, tmp_path):
     """An older dataset, whose ledgers lacked digests, re-hashed over a garbage picture: the
     digests match, the picture still does not decode."""
-    from teeter.verify import VerifyError
+    from teeter.data.verify import VerifyError
 
     copy, images = damaged_copy(local, tmp_path)
     (copy / images[2]).write_bytes(b"\x89PNG\r\n\x1a\n" + b"\0" * 64)

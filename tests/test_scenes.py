@@ -7,7 +7,7 @@ import re
 import numpy as np
 import pytest
 
-from teeter.scenes import (
+from teeter.scene.tower import (
     GROUP_NAMES,
     GROUPS,
     Block,
@@ -113,7 +113,7 @@ BAD = [
 
 @pytest.mark.parametrize("text, message", BAD)
 def test_bad_scene_files_get_a_reason_naming_the_block(tmp_path, text, message):
-    from teeter.scenes import load_scene
+    from teeter.scene.tower import load_scene
 
     path = tmp_path / "s.json"
     path.write_text(text)
@@ -124,7 +124,7 @@ def test_bad_scene_files_get_a_reason_naming_the_block(tmp_path, text, message):
 def test_a_fifo_or_a_folder_is_refused_without_blocking(tmp_path):
     import os
 
-    from teeter.scenes import load_scene
+    from teeter.scene.tower import load_scene
 
     os.mkfifo(tmp_path / "fifo")
     with pytest.raises(SceneError, match="is not a regular file"):
@@ -135,7 +135,7 @@ def test_a_fifo_or_a_folder_is_refused_without_blocking(tmp_path):
 
 @pytest.mark.slow
 def test_the_box_pairs_checked_are_near_linear_and_miss_no_interpenetration():
-    from teeter.scenes import candidate_pairs
+    from teeter.scene.tower import candidate_pairs
 
     # 1000 blocks: 100 stacks of 10 in a row, every block touching its neighbours above/below
     stacks = [Block((0.2, 0.2, 0.6), (k * 0.3, 0.0, 0.3 + 0.6 * h)) for k in range(100) for h in range(10)]
@@ -162,7 +162,7 @@ def test_the_box_pairs_checked_are_near_linear_and_miss_no_interpenetration():
 
 
 def test_a_simulation_that_goes_non_finite_is_an_error_not_a_label():
-    from teeter.physics import PhysicsParams, SimulationError, simulate
+    from teeter.physics.simulation import PhysicsParams, SimulationError, simulate
 
     scene = Scene([Block((0.2, 0.2, 0.6), (0.0, 0.0, 0.3))])
     with pytest.raises(SimulationError, match="non-finite"):

@@ -8,9 +8,8 @@ import math
 import pandas as pd
 import pytest
 
-from teeter.errors import TeeterError
-from teeter.scenes import Block, Scene
-from teeter.scoring import (
+from teeter.base.errors import TeeterError
+from teeter.judge.scoring import (
     ScoringError,
     first_block_accuracy,
     load_scores,
@@ -21,6 +20,7 @@ from teeter.scoring import (
     top_block,
     wilson,
 )
+from teeter.scene.tower import Block, Scene
 
 # 8 towers: 3 stand, 5 fall (falls are the positive class); judged to fall when p_fall >= 0.5.
 STABLE = [True, True, True, False, False, False, False, False]
@@ -96,7 +96,7 @@ def _binom_two_sided(b: int, c: int) -> float:
 def test_mcnemar_against_the_constant_on_a_hand_made_table() -> None:
     from scipy.stats import binomtest
 
-    from teeter.scoring import against_constant, mcnemar, mcnemar_p
+    from teeter.judge.scoring import against_constant, mcnemar, mcnemar_p
 
     # 14 towers, 10 stand: the constant says "stands". The model judges 3 of the 4 falls to fall
     # (tp 3, fn 1) and 1 of the 10 stands to fall (fp 1, tn 9): it alone is right on the 3 falls it
@@ -130,8 +130,8 @@ def test_mcnemar_from_confusion_counts_equals_the_paired_per_scene_test(stable_c
     """The constant's correctness follows from the label, so the paired test needs only the counts."""
     import numpy as np
 
-    from teeter.results import cell, constant_predictions
-    from teeter.scoring import judged_to_fall, mcnemar
+    from teeter.experiments.results import cell, constant_predictions
+    from teeter.judge.scoring import judged_to_fall, mcnemar
 
     rng = np.random.default_rng(stable_count)
     stable = np.array([True] * stable_count + [False] * (10 - stable_count))
@@ -148,8 +148,8 @@ def test_mcnemar_from_confusion_counts_equals_the_paired_per_scene_test(stable_c
 
 
 def test_count_the_blocks_judge_is_the_per_block_count_majority() -> None:
-    from teeter.results import cell_labels
-    from teeter.scoring import blocks_judge, blocks_of, count_the_blocks
+    from teeter.experiments.results import cell_labels
+    from teeter.judge.scoring import blocks_judge, blocks_of, count_the_blocks
 
     assert list(blocks_of(["10B-3D-Uni", "4B-2D-Uni", "10B-3D-Uni"])) == [10, 4, 10]
     # training side: 4 blocks 1 of 4 fall, 10 blocks 3 of 4 fall
@@ -180,7 +180,7 @@ def test_count_the_blocks_judge_is_the_per_block_count_majority() -> None:
 
 
 def test_significance_counts_cells_above_and_significantly_above() -> None:
-    from teeter.results import cell, significance
+    from teeter.experiments.results import cell, significance
 
     stands = [True] * 20 + [False] * 10
     cells = {  # constant says stands (20 of 30 right)
@@ -204,7 +204,7 @@ def test_significance_counts_cells_above_and_significantly_above() -> None:
 
 
 def _split(data, split: str = "test") -> pd.DataFrame:
-    from teeter.dataset import load_index
+    from teeter.data.dataset import load_index
 
     return load_index(data).query(f"split == '{split}'").reset_index(drop=True)
 
@@ -291,7 +291,7 @@ def test_score_refuses_unknown_and_missing_scenes_in_one_line(data, tmp_path, ca
 
 
 def test_first_block_to_move_ties_and_accuracy() -> None:
-    from teeter.physics import first_moved
+    from teeter.physics.simulation import first_moved
 
     assert first_moved([math.nan, 0.27, 0.17, 0.14]) == [3]
     assert first_moved([None, 0.1, 0.1, 0.3]) == [1, 2], "blocks crossing at the same time all count"
@@ -316,7 +316,7 @@ def test_top_block_is_the_highest_corner_not_the_last_block() -> None:
 
 
 def test_kappa_judge_accuracy_and_correlation_by_hand() -> None:
-    from teeter.scoring import answers_accuracy, cohen_kappa, correlation
+    from teeter.judge.scoring import answers_accuracy, cohen_kappa, correlation
 
     # p_o 7/8; both say falls half and 3/8 of the time: p_e = 1/2 * 3/8 + 1/2 * 5/8 = 1/2
     assert cohen_kappa([1, 1, 1, 1, 0, 0, 0, 0], [1, 1, 1, 0, 0, 0, 0, 0]) == pytest.approx(0.75)
@@ -332,7 +332,7 @@ def test_kappa_judge_accuracy_and_correlation_by_hand() -> None:
 
 
 def test_a_model_on_several_groups_is_tested_against_each_groups_majority_answer() -> None:
-    from teeter.scoring import against_group_constants
+    from teeter.judge.scoring import against_group_constants
 
     # A: 8 of 10 stand (constant "stands", right 8); the model is right on 1 fall the constant
     # misses and wrong on 1 stand it gets. B: 3 of 10 stand (constant "falls", right 7); the model

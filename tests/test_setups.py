@@ -10,13 +10,24 @@ from pathlib import Path
 import pandas as pd
 
 import teeter.experiments
-import teeter.results
-from teeter import paper
-from teeter.cells import cell
-from teeter.experiment_report import experiment_sections
-from teeter.report import Paragraph
-from teeter.scoring import metrics
-from teeter.setups import CROSS, GRID, LAYOUTS, MODELS, SETUPS, Setup, headline, summary, tables, write_tables
+import teeter.experiments.results
+from teeter.base.report import Paragraph
+from teeter.experiments.cells import cell
+from teeter.experiments.report import experiment_sections
+from teeter.experiments.setups import (
+    CROSS,
+    GRID,
+    LAYOUTS,
+    MODELS,
+    SETUPS,
+    Setup,
+    headline,
+    summary,
+    tables,
+    write_tables,
+)
+from teeter.judge import paper
+from teeter.judge.scoring import metrics
 
 CELLS = {
     "4B-2D-Uni": cell(metrics([True] * 8 + [False] * 2, [0.1] * 7 + [0.7] + [0.9, 0.2])),
@@ -25,8 +36,8 @@ CELLS = {
 
 
 def test_the_old_names_are_the_one_table() -> None:
-    assert teeter.results.SHOWN is SETUPS is teeter.experiments.SETUPS
-    assert teeter.results.Shown is Setup is teeter.experiments.Setup
+    assert teeter.experiments.results.SHOWN is SETUPS is teeter.experiments.SETUPS
+    assert teeter.experiments.results.Shown is Setup is teeter.experiments.Setup
     assert {s.layout for s in SETUPS.values()} == {GRID, CROSS, MODELS} == set(LAYOUTS.values())
     assert [s.name for s in SETUPS.values()] == list(teeter.experiments.EXPERIMENTS)
     for s in SETUPS.values():

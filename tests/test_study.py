@@ -24,10 +24,10 @@ from PIL import Image
 from conftest import STUDY_GROUPS as GROUPS
 from conftest import Server, order, study_data
 from teeter import cli
-from teeter.dataset import get_scene, load_index
-from teeter.files import checksum
-from teeter.rendering import render
-from teeter.scoring import read_predictions, wilson
+from teeter.base.files import checksum
+from teeter.data.dataset import get_scene, load_index
+from teeter.judge.scoring import read_predictions, wilson
+from teeter.rendering.renderer import render
 from teeter.study import (
     EXPORT_COLUMNS,
     AnswerRejected,
@@ -1311,18 +1311,20 @@ def test_analyze_says_why_there_is_no_psychometric_curve(rated, tmp_path: Path) 
 
 
 def test_the_rating_cuts_live_below_the_study() -> None:
-    """The p_fall-to-answer names the study re-exports are the very objects of :mod:`teeter.ratings`."""
-    import teeter.ratings
+    """The p_fall-to-answer names the study re-exports are the very objects of :mod:`teeter.judge.ratings`."""
+    import teeter.judge.ratings
     import teeter.study.ratings
 
     for name in ("RATING_CUTS", "MODEL_PREFIX", "rating_from_p_fall", "model_rater"):
-        assert getattr(teeter.study.ratings, name) is getattr(teeter.ratings, name)
+        assert getattr(teeter.study.ratings, name) is getattr(teeter.judge.ratings, name)
 
 
 def test_the_judges_load_without_the_study() -> None:
-    """The IPE answers on the study's scale from :mod:`teeter.ratings`, so importing the judges loads
+    """The IPE answers on the study's scale from :mod:`teeter.judge.ratings`, so importing the judges loads
     nothing of the human study (which sits above them)."""
-    code = "import sys, teeter.baselines\nprint([m for m in sys.modules if m.startswith('teeter.study')])"
+    code = (
+        "import sys, teeter.judge.baselines\nprint([m for m in sys.modules if m.startswith('teeter.study')])"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
 

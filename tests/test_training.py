@@ -15,14 +15,10 @@ import torch
 
 from conftest import TINY_GROUPS as GROUPS
 from teeter import cli
-from teeter.dataset import load_index
-from teeter.errors import TeeterError
-from teeter.feeds import load_mirrored
-from teeter.physics import simulate
-from teeter.pictures import decode
-from teeter.rendering import render
-from teeter.scenes import Block, Scene, scene_from_dict
-from teeter.training import (
+from teeter.base.errors import TeeterError
+from teeter.data.dataset import load_index
+from teeter.learn.feeds import load_mirrored
+from teeter.learn.training import (
     TrainConfig,
     TrainError,
     carve_validation,
@@ -37,6 +33,10 @@ from teeter.training import (
     train,
     wilson,
 )
+from teeter.physics.simulation import simulate
+from teeter.rendering.pictures import decode
+from teeter.rendering.renderer import render
+from teeter.scene.tower import Block, Scene, scene_from_dict
 
 
 def _config(data: Path, out: Path, **over: object) -> TrainConfig:
@@ -120,7 +120,7 @@ def test_the_test_half_never_reaches_training(data: Path, tmp_path: Path) -> Non
 
 
 def test_a_few_steps_lower_the_loss(data: Path, tmp_path: Path) -> None:
-    from teeter.models import build_model
+    from teeter.learn.models import build_model
 
     # LeNet has no batch norm, so its eval-mode loss on 8 images tracks what training did
     cfg = _config(data, tmp_path / "run", model="lenet", epochs=12, val_fraction=0.0, mirror=False, lr=5e-3)

@@ -1,11 +1,13 @@
 """teeter: visual physical-stability prediction for block towers (Li et al., "To Fall Or Not To Fall").
 
-The stages are modules (scenes, physics, rendering, dataset, ...), each reachable as
-``teeter.<module>`` without an import of its own; the most used calls are also here:
+The stages are subpackages, data flowing one way (docs/architecture.md): ``teeter.scene`` ->
+``teeter.physics`` -> ``teeter.rendering`` -> ``teeter.data`` -> ``teeter.judge`` / ``teeter.learn`` ->
+``teeter.experiments`` / ``teeter.study`` -> ``teeter.cli``, over ``teeter.base``; each is reachable
+as ``teeter.<stage>`` without an import of its own. The most used calls are also here:
 ``teeter.load_scene``, ``teeter.simulate``, ``teeter.render``, ``teeter.generate``,
 ``teeter.load_index``, and ``teeter.TowerDataset`` (a dataset folder as a torch Dataset),
 ``teeter.load_model`` (a run folder or a shipped checkpoint) and ``teeter.predict`` (p_fall for
-picture files); ``teeter.models.get("paper")`` loads a shipped model by name. Everything is
+picture files); ``teeter.learn.models.get("paper")`` loads a shipped model by name. Everything is
 imported when first asked for, so ``import teeter`` (and ``dir(teeter)``) loads no torch.
 """
 
@@ -14,25 +16,29 @@ from importlib import import_module
 from pkgutil import iter_modules
 from typing import Any
 
+from teeter.base import moved as _moved
+
 __version__ = "0.1.0"
 
 _SHORTCUTS = {
-    "load_scene": "scenes",
-    "Scene": "scenes",
-    "Block": "scenes",
-    "simulate": "physics",
-    "render": "rendering",
-    "generate": "dataset",
-    "GenerateConfig": "dataset",
-    "load_index": "dataset",
-    "TowerDataset": "feeds",
-    "load_model": "inference",
-    "predict": "inference",
+    "load_scene": "scene.tower",
+    "Scene": "scene.tower",
+    "Block": "scene.tower",
+    "simulate": "physics.simulation",
+    "render": "rendering.renderer",
+    "generate": "data.dataset",
+    "GenerateConfig": "data.genconfig",
+    "load_index": "data.datafolder",
+    "TowerDataset": "learn.towerdataset",
+    "load_model": "learn.inference",
+    "predict": "learn.inference",
 }
 """Shortcut name -> the module that defines it, imported when the name is first asked for."""
 
 _MODULES = tuple(sorted(m.name for m in iter_modules(__path__) if not m.name.startswith("_")))
-"""The package's public modules, as ``teeter.<module>`` reaches them."""
+"""The package's stages (subpackages), as ``teeter.<stage>`` reaches them."""
+
+_moved.install()
 
 __all__ = ["__version__", "git_commit", "versions", *_SHORTCUTS]
 
@@ -90,10 +96,12 @@ def __getattr__(name: str) -> Any:
         return getattr(import_module(f".{_SHORTCUTS[name]}", __name__), name)
     if name in _MODULES:
         return import_module(f".{name}", __name__)
+    if name in _moved.MOVED:
+        return _moved.moved_module(name)
     raise AttributeError(f"module 'teeter' has no attribute {name!r}")
 
 
 def __dir__() -> list[str]:
-    """The public names (:data:`__all__`) and modules, for ``dir(teeter)`` and tab completion,
+    """The public names (:data:`__all__`) and stages, for ``dir(teeter)`` and tab completion,
     without importing any of them."""
     return sorted({*__all__, *_MODULES})

@@ -1,5 +1,5 @@
 """``python -m teeter`` (and ``torchrun -m teeter``) runs the command line."""
 
-from .cli import main
+from teeter.cli import main
 
 raise SystemExit(main())

@@ -12,9 +12,9 @@ import argparse
 import sys
 from typing import Any
 
-from .. import __version__
-from ..errors import TeeterError
-from . import (
+from teeter import __version__
+from teeter.base.errors import TeeterError
+from teeter.cli import (
     baseline,
     experiment,
     export,
@@ -34,16 +34,16 @@ from . import (
     train,
     verify,
 )
-from .common import Choices as Choices
-from .common import Default as Default
-from .common import Parser
-from .common import UsageError as UsageError
-from .common import given as given
-from .options import DEVICE_HELP as DEVICE_HELP
-from .options import PRETRAINED_HELP as PRETRAINED_HELP
-from .output import command_parser, one_line_warnings, quiet_stdout, stdout_gone
-from .output import flagged as flagged
-from .scheduler import SCHEDULER_TIMEOUT as SCHEDULER_TIMEOUT
+from teeter.cli.common import Choices as Choices
+from teeter.cli.common import Default as Default
+from teeter.cli.common import Parser
+from teeter.cli.common import UsageError as UsageError
+from teeter.cli.common import given as given
+from teeter.cli.options import DEVICE_HELP as DEVICE_HELP
+from teeter.cli.options import PRETRAINED_HELP as PRETRAINED_HELP
+from teeter.cli.output import command_parser, one_line_warnings, quiet_stdout, stdout_gone
+from teeter.cli.output import flagged as flagged
+from teeter.cli.scheduler import SCHEDULER_TIMEOUT as SCHEDULER_TIMEOUT
 
 COMMANDS: tuple[Any, ...] = (
     generate,
@@ -123,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
             if isinstance(e, BrokenPipeError) and stdout_gone():
                 quiet_stdout()
                 return 0
-            from ..files import os_error_text
+            from teeter.base.files import os_error_text
 
             sys.stderr.write(
                 f"teeter {args.command}: error: {os_error_text(e)}; every file written before it is whole "

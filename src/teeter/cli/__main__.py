@@ -1,5 +1,5 @@
 """``python -m teeter.cli`` runs the command line, as ``python -m teeter`` does."""
 
-from . import main
+from teeter.cli import main
 
 raise SystemExit(main())

@@ -5,7 +5,16 @@ from __future__ import annotations
 import argparse
 import functools
 
-from .common import Choices, Default, Subparsers, UsageError, command_line, given, out_file, positive
+from teeter.cli.common import (
+    Choices,
+    Default,
+    Subparsers,
+    UsageError,
+    command_line,
+    given,
+    out_file,
+    positive,
+)
 
 
 def add_parser(sub: Subparsers) -> None:
@@ -18,7 +27,7 @@ def add_parser(sub: Subparsers) -> None:
     )
     bl.add_argument(
         "method",
-        choices=Choices("baselines", "METHODS"),
+        choices=Choices("judge.baselines", "METHODS"),
         metavar="METHOD",
         help="ipe: the intuitive physics engine, Bullet run on --samples copies of each tower with "
         "noisy block positions (the noise fitted on the training half unless --noise); analytic: "
@@ -28,7 +37,7 @@ def add_parser(sub: Subparsers) -> None:
     ble = functools.partial(Default, "baselines", "evaluate")
     bl.add_argument(
         "--split",
-        choices=Choices("baselines", "SPLITS"),
+        choices=Choices("judge.baselines", "SPLITS"),
         metavar="SPLIT",
         default=ble("split"),
         help="the half of the dataset to judge: train or test (default %(default)s)",
@@ -47,7 +56,7 @@ def add_parser(sub: Subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Judge --data with the baseline, write --out and its Markdown table."""
-    from ..baselines import DEFAULT_SAMPLES, SIGMA_GRID, evaluate, write_results
+    from teeter.judge.baselines import DEFAULT_SAMPLES, SIGMA_GRID, evaluate, write_results
 
     if args.noise is not None and args.noise < 0:
         raise UsageError(f"--noise must be >= 0 (position noise in m), got {args.noise:g}")

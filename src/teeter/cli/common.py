@@ -15,7 +15,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NoReturn, TypeAlias
 
-from ..errors import TeeterError
+from teeter.base.errors import TeeterError
 
 
 class UsageError(TeeterError, ValueError):
@@ -107,24 +107,24 @@ def first_line(e: BaseException) -> str:
 
 
 def out_file(path: str, flag: str) -> Path:
-    """``path`` as a file to write (:func:`teeter.files.writable_file`), checked before any work so
+    """``path`` as a file to write (:func:`teeter.base.files.writable_file`), checked before any work so
     that a bad path writes nothing."""
-    from ..files import writable_file
+    from teeter.base.files import writable_file
 
     return writable_file(path, flag.lstrip("-").replace("-", "_"))
 
 
 def out_folder(path: str, flag: str = "--out") -> Path:
-    """``path`` as a folder to write in (:func:`teeter.files.writable_folder`), checked before any
+    """``path`` as a folder to write in (:func:`teeter.base.files.writable_folder`), checked before any
     work; a URL is left to the library."""
-    from ..files import writable_folder
+    from teeter.base.files import writable_folder
 
     return Path(path) if "://" in path else writable_folder(path, flag.lstrip("-").replace("-", "_"))
 
 
 def cannot_write(e: OSError, out: Path) -> UsageError:
     """The one-line error for an OSError met while writing ``out``."""
-    from ..files import target_of
+    from teeter.base.files import target_of
 
     return UsageError(
         f"cannot write {target_of(getattr(e, 'filename2', None) or e.filename or out)}: {e.strerror}"
@@ -133,7 +133,7 @@ def cannot_write(e: OSError, out: Path) -> UsageError:
 
 def load_scene_arg(path: str) -> Any:
     """The scene file a command was given."""
-    from ..scenes import load_scene
+    from teeter.scene.tower import load_scene
 
     return load_scene(path)
 
@@ -143,7 +143,7 @@ def camera_arg(args: argparse.Namespace, base: Any = None) -> Any:
     (default: Camera's defaults)."""
     from dataclasses import replace
 
-    from ..camera import Camera
+    from teeter.scene.camera import Camera
 
     given = {k: getattr(args, k) for k in ("pitch", "yaw", "fov", "framing", "span")}
     return replace(base or Camera(), **{k: v for k, v in given.items() if v is not None})
@@ -151,7 +151,7 @@ def camera_arg(args: argparse.Namespace, base: Any = None) -> Any:
 
 def groups_arg(spec: str | None) -> tuple[str, ...] | None:
     """The group names of a --train-groups/--test-groups spec (None when left out)."""
-    from ..scenes import parse_groups
+    from teeter.scene.tower import parse_groups
 
     if not spec:
         return None

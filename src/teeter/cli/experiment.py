@@ -8,8 +8,17 @@ import functools
 from pathlib import Path
 from typing import Any
 
-from .common import Default, Parser, Subparsers, command_line, given, out_folder, positive, pretrained_arg
-from .options import DEVICE_HELP, TRAIN_OPTIONS, add_training_flags, add_verify_flag
+from teeter.cli.common import (
+    Default,
+    Parser,
+    Subparsers,
+    command_line,
+    given,
+    out_folder,
+    positive,
+    pretrained_arg,
+)
+from teeter.cli.options import DEVICE_HELP, TRAIN_OPTIONS, add_training_flags, add_verify_flag
 
 
 def add_parser(sub: Subparsers) -> None:
@@ -80,7 +89,7 @@ def add_parser(sub: Subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the chosen paper experiment(s) and print each table's path."""
-    from ..experiments import run_experiments
+    from teeter.experiments import run_experiments
 
     ec = _experiment_config(args)
     for name in run_experiments(ec, args.which):
@@ -89,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _experiment_config(args: argparse.Namespace) -> Any:
-    from ..experiments import ExperimentConfig
+    from teeter.experiments import ExperimentConfig
 
     return ExperimentConfig(
         data=args.data,
@@ -103,7 +112,7 @@ def _experiment_config(args: argparse.Namespace) -> Any:
 
 def run_real(args: argparse.Namespace) -> int:
     """Score the model on the photos and print its accuracy beside the other judges."""
-    from ..real import evaluate_photos
+    from teeter.experiments.real import evaluate_photos
 
     out_folder(args.out)
     res = evaluate_photos(

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from .common import Choices, Default, Subparsers, given, out_folder
+from teeter.cli.common import Choices, Default, Subparsers, given, out_folder
 
 
 def add_parser(sub: Subparsers) -> None:
@@ -22,14 +22,14 @@ def add_parser(sub: Subparsers) -> None:
     ex.add_argument(
         "--format",
         required=True,
-        choices=Choices("export", "FORMATS"),
+        choices=Choices("data.export", "FORMATS"),
         metavar="FORMAT",
         help="what to write: hf (Hugging Face datasets parquet, README.md card, croissant.json)",
     )
     ex.add_argument("--out", required=True, help="a new or empty folder for the export")
     ex.add_argument(
         "--license",
-        default=Default("export", "export_hf", "license"),
+        default=Default("data.export", "export_hf", "license"),
         help="the licence the card states, an SPDX id as the Hub spells it (default %(default)s)",
     )
     ex.add_argument("--name", help="the dataset's name in the card (default: the card's dataset name)")
@@ -38,7 +38,7 @@ def add_parser(sub: Subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Export the dataset into --out."""
-    from ..export import export_hf
+    from teeter.data.export import export_hf
 
     out_folder(args.out)
     out = export_hf(args.data, args.out, name=args.name, **given(args, "license"))

@@ -7,8 +7,8 @@ import argparse
 import contextlib
 import functools
 
-from ..errors import TeeterError
-from .common import (
+from teeter.base.errors import TeeterError
+from teeter.cli.common import (
     Choices,
     Default,
     Subparsers,
@@ -19,8 +19,8 @@ from .common import (
     given,
     positive,
 )
-from .options import add_camera_flags, add_engine_flags, add_sampler_flags
-from .scheduler import SCHEDULER_TIMEOUT, dask_client, lost
+from teeter.cli.options import add_camera_flags, add_engine_flags, add_sampler_flags
+from teeter.cli.scheduler import SCHEDULER_TIMEOUT, dask_client, lost
 
 
 def add_parser(sub: Subparsers) -> None:
@@ -70,7 +70,7 @@ def add_parser(sub: Subparsers) -> None:
     )
     g.add_argument(
         "--split",
-        choices=Choices("dataset", "SPLITS"),
+        choices=Choices("data.dataset", "SPLITS"),
         metavar="RULE",
         default=gen("split"),
         help="how scenes are dealt to train and test: pairs, so that datasets of one seed agree on "
@@ -135,10 +135,10 @@ def add_parser(sub: Subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Make (or resume) the dataset in --out and print its counts."""
-    from ..dataset import GenerateConfig, generate, load_card
-    from ..randomize import parse
-    from ..samplers import get_sampler, sampler_for
-    from ..scenes import parse_groups
+    from teeter.data.dataset import GenerateConfig, generate, load_card
+    from teeter.scene.randomize import parse
+    from teeter.scene.samplers import get_sampler, sampler_for
+    from teeter.scene.tower import parse_groups
 
     try:
         groups = tuple(g.name for g in parse_groups(args.groups))

@@ -6,7 +6,7 @@ import argparse
 import json
 from typing import Any
 
-from .common import Subparsers
+from teeter.cli.common import Subparsers
 
 
 def add_parser(sub: Subparsers) -> None:
@@ -26,7 +26,7 @@ def add_parser(sub: Subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """List the shipped checkpoints, as text or with --json as JSON."""
-    from ..checkpoints import describe_groups, shipped
+    from teeter.learn.checkpoints import describe_groups, shipped
 
     table = shipped()
     if args.json:

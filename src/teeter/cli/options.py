@@ -6,8 +6,8 @@ from __future__ import annotations
 import argparse
 from collections.abc import Callable
 
-from ..trainconfig import MODEL_NAMES, TARGETS
-from .common import Default, positive
+from teeter.cli.common import Default, positive
+from teeter.learn.trainconfig import MODEL_NAMES, TARGETS
 
 DEVICE_HELP = "auto (the first of cuda, mps, cpu there is), cpu, cuda, cuda:N or mps (default %(default)s)"
 PRETRAINED_HELP = (
@@ -23,7 +23,7 @@ def add_sampler_flags(
 ) -> None:
     """--sampler and --balance/--natural, as ``generate`` and ``reproduce`` both take them; ``which``
     says which sampler is used when --sampler is left out."""
-    from ..samplers import SAMPLERS
+    from teeter.scene.samplers import SAMPLERS
 
     parser.add_argument(
         "--sampler",
@@ -53,7 +53,7 @@ def add_sampler_flags(
 
 def add_camera_flags(p: argparse.ArgumentParser, defaults: str) -> None:
     """--pitch, --yaw, --fov, --framing and --span; ``defaults`` says whose defaults the help shows."""
-    from ..camera import FRAMINGS, Camera
+    from teeter.scene.camera import FRAMINGS, Camera
 
     p.add_argument(
         "--pitch", type=float, default=None, help=f"degrees looking down, 0-89 ({defaults} {Camera.pitch:g})"
@@ -86,7 +86,7 @@ def add_camera_flags(p: argparse.ArgumentParser, defaults: str) -> None:
 
 def add_engine_flags(p: argparse.ArgumentParser, engine: Default, early_exit: Default) -> None:
     """--engine and --early-exit, as ``generate`` and ``simulate`` both take them."""
-    from ..physics import ENGINES, MUJOCO
+    from teeter.physics.simulation import ENGINES, MUJOCO
 
     p.add_argument(
         "--engine",
@@ -108,7 +108,7 @@ def add_engine_flags(p: argparse.ArgumentParser, engine: Default, early_exit: De
 
 def add_verify_flag(p: argparse.ArgumentParser, default: Default) -> None:
     """--verify, the checksum check a command runs on its dataset before starting."""
-    from ..verify import LEVELS
+    from teeter.data.verify import LEVELS
 
     p.add_argument(
         "--verify",

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import functools
 
-from .common import Default, Parser, Subparsers, given
+from teeter.cli.common import Default, Parser, Subparsers, given
 
 
 def add_parser(sub: Subparsers) -> None:
@@ -43,7 +43,7 @@ def add_parser(sub: Subparsers) -> None:
 
 def run_fetch(args: argparse.Namespace) -> int:
     """Fetch and verify the photos into --out (nothing when they are already there)."""
-    from ..photos import fetch_photos
+    from teeter.experiments.photos import fetch_photos
 
     res = fetch_photos(args.out, **given(args, "url", "manifest"), progress=not args.quiet)
     if res.fetched:

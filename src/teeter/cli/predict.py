@@ -6,7 +6,7 @@ import argparse
 import json
 import warnings
 
-from .common import Subparsers
+from teeter.cli.common import Subparsers
 
 
 def add_parser(sub: Subparsers) -> None:
@@ -34,7 +34,7 @@ def add_parser(sub: Subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Print each picture's p_fall as one JSON line."""
-    from ..training import SizeWarning, predict_images
+    from teeter.learn.training import SizeWarning, predict_images
 
     with warnings.catch_warnings():
         warnings.simplefilter("always", SizeWarning)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .common import (
+from teeter.cli.common import (
     Default,
     Subparsers,
     UsageError,
@@ -17,7 +17,7 @@ from .common import (
     out_file,
     positive,
 )
-from .options import add_camera_flags
+from teeter.cli.options import add_camera_flags
 
 
 def add_parser(sub: Subparsers) -> None:
@@ -35,7 +35,7 @@ def add_parser(sub: Subparsers) -> None:
     r.add_argument(
         "--size",
         type=int,
-        default=Default("rendering", "render", "size"),
+        default=Default("rendering.renderer", "render", "size"),
         help="image size in px (default %(default)s for a scene file, the source's for a dataset)",
     )
     add_camera_flags(r, "default: the source dataset's; for a scene file")
@@ -63,8 +63,8 @@ def add_parser(sub: Subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Draw a scene file into --out, or re-render a dataset folder."""
-    from ..files import atomic_path
-    from ..rendering import render
+    from teeter.base.files import atomic_path
+    from teeter.rendering.renderer import render
 
     if Path(args.scene).is_dir():
         return _rerender(args)
@@ -76,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(
             "--mask needs a PNG path for a scene file (--mask MASK.png); bare --mask is for a dataset"
         )
-    from ..camera import Camera
+    from teeter.scene.camera import Camera
 
     out = out_file(args.out, "--out")
     mask = out_file(args.mask, "--mask") if args.mask else None
@@ -97,10 +97,10 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _rerender(args: argparse.Namespace) -> int:
-    from ..camera import Camera
-    from ..dataset import load_card
-    from ..randomize import parse
-    from ..rerender import LEGACY_CAMERA, rerender
+    from teeter.data.dataset import load_card
+    from teeter.data.rerender import LEGACY_CAMERA, rerender
+    from teeter.scene.camera import Camera
+    from teeter.scene.randomize import parse
 
     if args.mask not in (None, True):
         raise UsageError(

@@ -9,8 +9,17 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from .common import Choices, Default, Subparsers, UsageError, command_line, given, positive, pretrained_arg
-from .options import DEVICE_HELP, PRETRAINED_HELP, add_sampler_flags
+from teeter.cli.common import (
+    Choices,
+    Default,
+    Subparsers,
+    UsageError,
+    command_line,
+    given,
+    positive,
+    pretrained_arg,
+)
+from teeter.cli.options import DEVICE_HELP, PRETRAINED_HELP, add_sampler_flags
 
 
 def add_parser(sub: Subparsers) -> None:
@@ -54,7 +63,7 @@ def add_parser(sub: Subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the preset from data to report and print the overview and the report's files."""
-    from ..experiments import reproduce, reproduce_photo
+    from teeter.experiments import reproduce, reproduce_photo
 
     if getattr(args, "preset", None) == "photo":
         if args.pretrained or not isinstance(args.sampler, Default) or args.balanced is not None:

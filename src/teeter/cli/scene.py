@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from .common import Subparsers
+from teeter.cli.common import Subparsers
 
 
 def add_parser(sub: Subparsers) -> None:
@@ -22,7 +22,7 @@ def add_parser(sub: Subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Print the dataset scene as scene-file JSON."""
-    from ..dataset import get_scene
+    from teeter.data.dataset import get_scene
 
     print(get_scene(args.data, args.scene_id).to_json())
     return 0

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from .common import UsageError, first_line
+from teeter.cli.common import UsageError, first_line
 
 SCHEDULER_TIMEOUT = 30.0
 """Seconds ``--scheduler`` waits for the scheduler to answer, and then for a worker to join it."""

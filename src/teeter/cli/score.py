@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .common import Subparsers, command_line, out_folder
+from teeter.cli.common import Subparsers, command_line, out_folder
 
 
 def add_parser(sub: Subparsers) -> None:
@@ -30,7 +30,7 @@ def add_parser(sub: Subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Score the predictions in the paper's tables and print the overview and the report's files."""
-    from ..results import score_file
+    from teeter.experiments.results import score_file
 
     out_folder(args.out)
     res = score_file(

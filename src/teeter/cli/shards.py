@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from .common import Default, Subparsers, given, out_folder, positive
+from teeter.cli.common import Default, Subparsers, given, out_folder, positive
 
 
 def add_parser(sub: Subparsers) -> None:
@@ -22,7 +22,7 @@ def add_parser(sub: Subparsers) -> None:
     sh.add_argument(
         "--per-shard",
         type=positive("--per-shard"),
-        default=Default("shards", "write_shards", "per_shard"),
+        default=Default("data.shards", "write_shards", "per_shard"),
         help="scenes per shard (default %(default)s)",
     )
     sh.add_argument("--no-masks", action="store_true", help="leave the block-id masks and fall masks out")
@@ -32,7 +32,7 @@ def add_parser(sub: Subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Pack the dataset into tar shards in --out."""
-    from ..shards import write_shards
+    from teeter.data.shards import write_shards
 
     masks, progress = not args.no_masks, not args.quiet
     out_folder(args.out)

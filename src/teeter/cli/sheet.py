@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from .common import Default, Subparsers, given, out_folder, positive
+from teeter.cli.common import Default, Subparsers, given, out_folder, positive
 
 
 def add_parser(sub: Subparsers) -> None:
@@ -20,7 +20,7 @@ def add_parser(sub: Subparsers) -> None:
     h.add_argument(
         "--per-group",
         type=positive("--per-group"),
-        default=Default("views", "contact_sheets", "per_group"),
+        default=Default("data.views", "contact_sheets", "per_group"),
         help="towers per group (default %(default)s)",
     )
     h.set_defaults(func=run)
@@ -28,7 +28,7 @@ def add_parser(sub: Subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Write one contact sheet per group and print their paths."""
-    from ..views import contact_sheets
+    from teeter.data.views import contact_sheets
 
     out_folder(args.out)
     for path in contact_sheets(args.data, args.out, **given(args, "per_group")):

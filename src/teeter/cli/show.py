@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from .common import Subparsers, cannot_write, out_file
+from teeter.cli.common import Subparsers, cannot_write, out_file
 
 
 def add_parser(sub: Subparsers) -> None:
@@ -23,7 +23,7 @@ def add_parser(sub: Subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Write the scene's PNG and print its path."""
-    from ..views import show_dataset_scene
+    from teeter.data.views import show_dataset_scene
 
     out = out_file(args.out or f"{args.scene_id}.png", "--out")
     try:

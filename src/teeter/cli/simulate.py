@@ -7,8 +7,8 @@ import functools
 import json
 from typing import Any
 
-from .common import Default, Subparsers, UsageError, given, load_scene_arg, positive
-from .options import add_engine_flags
+from teeter.cli.common import Default, Subparsers, UsageError, given, load_scene_arg, positive
+from teeter.cli.options import add_engine_flags
 
 
 def add_parser(sub: Subparsers) -> None:
@@ -31,14 +31,14 @@ def add_parser(sub: Subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Label the scene file, and with --noise judge it as the IPE too."""
-    from ..physics import simulate
+    from teeter.physics.simulation import simulate
 
     ipe = _ipe_params(args)
     scene = load_scene_arg(args.scene)
     result = simulate(scene, label_only=args.label_only, **given(args, "engine", "early_exit"))
     out = result.to_dict()
     if ipe is not None:
-        from ..baselines import ipe_judge
+        from teeter.judge.baselines import ipe_judge
 
         judged = ipe_judge(scene, ipe, label_only=args.label_only)
         out.update(p_fall=judged.p_fall, frac_fall=judged.frac_fall, ipe=judged.to_dict())
@@ -57,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _ipe_params(args: argparse.Namespace) -> Any:
     """The IPE observer asked for by --noise/--samples (None without --noise)."""
-    from ..baselines import DEFAULT_SAMPLES, IPEParams
+    from teeter.judge.baselines import DEFAULT_SAMPLES, IPEParams
 
     if args.noise is None:
         if args.samples is not None:

@@ -10,7 +10,7 @@ import json
 import sys
 from typing import Any
 
-from .common import (
+from teeter.cli.common import (
     Choices,
     Default,
     Parser,
@@ -22,7 +22,7 @@ from .common import (
     out_folder,
     positive,
 )
-from .options import add_verify_flag
+from teeter.cli.options import add_verify_flag
 
 
 def add_parser(sub: Subparsers) -> None:
@@ -143,7 +143,7 @@ def add_parser(sub: Subparsers) -> None:
 
 def run_create(args: argparse.Namespace) -> int:
     """Create the study file and print each subject's link."""
-    from ..study import PAPER_PER_GROUP, connect, create_study, pictures_folder, study_meta
+    from teeter.study import PAPER_PER_GROUP, connect, create_study, pictures_folder, study_meta
 
     base = _base_url(args.base_url)
     command = command_line(args)
@@ -212,7 +212,7 @@ def _base_url(text: str | None) -> str:
 
 def run_serve(args: argparse.Namespace) -> int:
     """Serve the study until interrupted."""
-    from ..study import serve
+    from teeter.study import serve
 
     try:
         serve(
@@ -228,7 +228,7 @@ def run_serve(args: argparse.Namespace) -> int:
 
 def run_status(args: argparse.Namespace) -> int:
     """Print each subject's progress, as text or with --json as JSON."""
-    from ..study import study_status
+    from teeter.study import study_status
 
     base = _base_url(args.base_url)
     rows = study_status(args.db)
@@ -261,7 +261,7 @@ def run_status(args: argparse.Namespace) -> int:
 
 def run_export(args: argparse.Namespace) -> int:
     """Write every answer to the CSV --out."""
-    from ..study import export_csv
+    from teeter.study import export_csv
 
     out_file(args.out, "--out")
     path, n = export_csv(args.db, args.out)
@@ -271,7 +271,7 @@ def run_export(args: argparse.Namespace) -> int:
 
 def run_add_model(args: argparse.Namespace) -> int:
     """Add a baseline's ratings to the study as a model rater."""
-    from ..study import add_model
+    from teeter.study import add_model
 
     command = command_line(args)
     rater, n = add_model(args.db, args.ratings, command=command)
@@ -281,7 +281,7 @@ def run_add_model(args: argparse.Namespace) -> int:
 
 def run_analyze(args: argparse.Namespace) -> int:
     """Write the human-versus-model report and print its two files."""
-    from ..study import analyze
+    from teeter.study import analyze
 
     command = command_line(args)
     out_folder(args.out)

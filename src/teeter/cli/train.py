@@ -5,9 +5,9 @@ from __future__ import annotations
 import argparse
 import functools
 
-from ..trainconfig import MIRRORS
-from .common import Default, Subparsers, given, groups_arg, positive, pretrained_arg
-from .options import TRAIN_OPTIONS, add_training_flags, add_verify_flag
+from teeter.cli.common import Default, Subparsers, given, groups_arg, positive, pretrained_arg
+from teeter.cli.options import TRAIN_OPTIONS, add_training_flags, add_verify_flag
+from teeter.learn.trainconfig import MIRRORS
 
 
 def add_parser(sub: Subparsers) -> None:
@@ -60,7 +60,7 @@ def add_parser(sub: Subparsers) -> None:
         default=tc("loader_workers"),
         help="processes decoding shard images (default %(default)s: none)",
     )
-    add_verify_flag(t, Default("verify", "DEFAULT_LEVEL"))
+    add_verify_flag(t, Default("data.verify", "DEFAULT_LEVEL"))
     t.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.set_defaults(func=run)
@@ -68,7 +68,7 @@ def add_parser(sub: Subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Train and evaluate a network as the flags say, and print its test accuracy."""
-    from ..training import TrainConfig, end_distributed, train_and_evaluate
+    from teeter.learn.training import TrainConfig, end_distributed, train_and_evaluate
 
     config = TrainConfig(
         data=args.data,
@@ -85,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
     finally:
         end_distributed()
     if ev:
-        from ..scoring import against_group_constants
+        from teeter.judge.scoring import against_group_constants
 
         m = ev["pooled"]
         lo, hi = m["ci95"]

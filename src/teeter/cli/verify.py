@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from .common import Subparsers
+from teeter.cli.common import Subparsers
 
 
 def add_parser(sub: Subparsers) -> None:
@@ -28,8 +28,8 @@ def add_parser(sub: Subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Check the dataset or its shards: status 0 when all match, else 2 with the differences."""
-    from ..shards import is_shard_source, verify_shards
-    from ..verify import SHOWN, verify
+    from teeter.data.shards import is_shard_source, verify_shards
+    from teeter.data.verify import SHOWN, verify
 
     shards = is_shard_source(args.data) and not (Path(args.data) / "index.parquet").exists()
     problems = verify_shards(args.data) if shards else verify(args.data, full=args.full)

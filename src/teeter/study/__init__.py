@@ -4,7 +4,7 @@ A study is one SQLite file made by :func:`create_study` from a dataset's test sp
 The package holds four parts:
 
 - :mod:`.ratings`: the 1-5 scale, how answers are scored, how a model's p_fall becomes an answer
-  (that from :mod:`teeter.ratings`, which the judges use too);
+  (that from :mod:`teeter.judge.ratings`, which the judges use too);
 - :mod:`.store`: the study file and its picture folder (create, status, answers, model raters, export),
   gathered from :mod:`.database`, :mod:`.create`, :mod:`.answers`, :mod:`.model_raters` and :mod:`.export`;
 - :mod:`.app`: the Flask app participants use (:func:`create_app`, :func:`serve`), its pages in
@@ -13,10 +13,10 @@ The package holds four parts:
   :mod:`.agreement`, its figures in :mod:`.figures` and its text in :mod:`.report`.
 """
 
-from .analysis import GALLERY_KINDS, PARAMETERS, analyze
-from .app import CSP, MAX_BODY, create_app, same_origin, serve
-from .errors import AnswerRejected, StudyError
-from .ratings import (
+from teeter.study.analysis import GALLERY_KINDS, PARAMETERS, analyze
+from teeter.study.app import CSP, MAX_BODY, create_app, same_origin, serve
+from teeter.study.errors import AnswerRejected, StudyError
+from teeter.study.ratings import (
     CANNOT_TELL_CHOICES,
     FIRST_BLOCK_RATINGS,
     LABELS,
@@ -27,7 +27,7 @@ from .ratings import (
     model_rater,
     rating_from_p_fall,
 )
-from .store import (
+from teeter.study.store import (
     CLICK_COLUMNS,
     EXPORT_COLUMNS,
     PAPER_PER_GROUP,

@@ -11,11 +11,11 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from .. import psychometric
-from ..scoring import first_block_accuracy, judged_to_fall
-from .errors import StudyError
-from .model_raters import model_ratings_frame
-from .ratings import human_credit
+from teeter.judge import psychometric
+from teeter.judge.scoring import first_block_accuracy, judged_to_fall
+from teeter.study.errors import StudyError
+from teeter.study.model_raters import model_ratings_frame
+from teeter.study.ratings import human_credit
 
 
 def _pearson(x: pd.Series, y: pd.Series) -> tuple[float | None, float | None, int]:
@@ -144,8 +144,8 @@ def _psychometric(
     """People's psychometric curve (each answer's rating as p_fall, :data:`HUMAN_P_FALL`) and, with
     predictions, the model's on the same rated scenes, by the margins in the study's dataset; or
     no curves and why (a dataset that cannot be read, or one made before margins)."""
-    from ..dataset import load_index
-    from ..errors import TeeterError
+    from teeter.base.errors import TeeterError
+    from teeter.data.dataset import load_index
 
     try:
         index = load_index(data) if data else None

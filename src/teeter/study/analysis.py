@@ -13,13 +13,14 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from .. import __version__, psychometric, versions
-from ..files import atomic_path, atomic_write
-from ..report import write as write_report
-from ..scenes import GROUP_NAMES
-from ..scoring import judged_to_fall, read_predictions
-from .agreement import GALLERY_KINDS as GALLERY_KINDS
-from .agreement import (
+from teeter import __version__, versions
+from teeter.base.files import atomic_path, atomic_write
+from teeter.base.report import write as write_report
+from teeter.judge import psychometric
+from teeter.judge.scoring import judged_to_fall, read_predictions
+from teeter.scene.tower import GROUP_NAMES
+from teeter.study.agreement import GALLERY_KINDS as GALLERY_KINDS
+from teeter.study.agreement import (
     PARAMETERS,
     _by,
     _first_block,
@@ -30,13 +31,13 @@ from .agreement import (
     _psychometric,
     _require_studied,
 )
-from .answers import study_pictures
-from .database import command_line, connect, study_meta
-from .errors import StudyError
-from .export import ratings_frame
-from .figures import _figures
-from .ratings import human_credit, model_bin
-from .report import _report_blocks
+from teeter.study.answers import study_pictures
+from teeter.study.database import command_line, connect, study_meta
+from teeter.study.errors import StudyError
+from teeter.study.export import ratings_frame
+from teeter.study.figures import _figures
+from teeter.study.ratings import human_credit, model_bin
+from teeter.study.report import _report_blocks
 
 
 def analyze(

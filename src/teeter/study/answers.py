@@ -12,9 +12,9 @@ from typing import Any
 
 import numpy as np
 
-from .database import CLICK_COLUMNS, _now, _write, study_meta
-from .errors import AnswerRejected
-from .ratings import FIRST_BLOCK_RATINGS
+from teeter.study.database import CLICK_COLUMNS, _now, _write, study_meta
+from teeter.study.errors import AnswerRejected
+from teeter.study.ratings import FIRST_BLOCK_RATINGS
 
 
 @dataclass(frozen=True)

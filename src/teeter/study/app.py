@@ -10,11 +10,11 @@ from contextlib import closing, contextmanager
 from pathlib import Path
 from typing import Any
 
-from .answers import Click, image_path, progress, record_answer, study_pictures
-from .create import subjects_of
-from .database import connect, study_meta
-from .errors import AnswerRejected, StudyError
-from .ratings import RATINGS
+from teeter.study.answers import Click, image_path, progress, record_answer, study_pictures
+from teeter.study.create import subjects_of
+from teeter.study.database import connect, study_meta
+from teeter.study.errors import AnswerRejected, StudyError
+from teeter.study.ratings import RATINGS
 
 CSP = (
     "default-src 'none'; img-src 'self'; style-src 'self'; script-src 'self'; form-action 'self'; "

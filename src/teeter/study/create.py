@@ -18,12 +18,12 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from .. import __version__
-from ..files import atomic_path, process_alive
-from ..scenes import GROUP_NAMES
-from .database import _MODEL_SCHEMA, _SCHEMA, _now, command_line, connect
-from .errors import StudyError
-from .ratings import FIRST_BLOCK_RATINGS
+from teeter import __version__
+from teeter.base.files import atomic_path, process_alive
+from teeter.scene.tower import GROUP_NAMES
+from teeter.study.database import _MODEL_SCHEMA, _SCHEMA, _now, command_line, connect
+from teeter.study.errors import StudyError
+from teeter.study.ratings import FIRST_BLOCK_RATINGS
 
 
 @dataclass(frozen=True)
@@ -118,14 +118,14 @@ def create_study(
     pixel names a block), beside the block(s) that moved first by the index's ``first_exceeded`` and
     the top block (the baseline). The scene orders follow from the seed; the tokens come from
     :mod:`secrets` and cannot be guessed (nor reproduced). The dataset is checked against its
-    checksums first (``verify`` "fast" or "full", :func:`teeter.verify.require_verified`), so a
+    checksums first (``verify`` "fast" or "full", :func:`teeter.data.verify.require_verified`), so a
     missing or changed picture is named before anything is made. Nothing is written before every
     check has passed, the pictures are made in a hidden folder and the study file under a temporary
     name, both moved into place at the end, and a failed create leaves neither behind; one killed
     part-way (``kill -9``) leaves them for its rerun to remove (:func:`_clear_interrupted`). An
     existing ``db`` or picture folder is never overwritten."""
-    from ..dataset import is_url, load_card, load_index
-    from ..verify import require_verified
+    from teeter.data.dataset import is_url, load_card, load_index
+    from teeter.data.verify import require_verified
 
     if is_url(data):
         raise StudyError(
@@ -231,10 +231,10 @@ def _clear_interrupted(db: Path) -> None:
 
 
 def _render_options(params: dict[str, Any]) -> dict[str, Any]:
-    """``camera=`` for :func:`teeter.rendering.render`: the dataset card's camera, or the camera of
+    """``camera=`` for :func:`teeter.rendering.renderer.render`: the dataset card's camera, or the camera of
     datasets made before cameras were a parameter."""
-    from ..camera import Camera
-    from ..rerender import LEGACY_CAMERA
+    from teeter.data.rerender import LEGACY_CAMERA
+    from teeter.scene.camera import Camera
 
     return {"camera": Camera(**params.get("camera", LEGACY_CAMERA))}
 
@@ -250,13 +250,13 @@ def _write_pictures(
     masks: bool = False,
 ) -> dict[str, bytes]:
     """One ``<scene_id>.png`` per scene of ``rows`` in the new folder ``out``; with ``masks``, each
-    scene's block-id mask PNG (:meth:`teeter.rendering.Rendering.mask_png`) of the same rendering
+    scene's block-id mask PNG (:meth:`teeter.rendering.renderer.Rendering.mask_png`) of the same rendering
     (rendered for the mask alone where the picture is copied), by scene id."""
     from tqdm.auto import tqdm
 
-    from ..files import atomic_write
-    from ..rendering import render
-    from ..scenes import scene_from_dict
+    from teeter.base.files import atomic_write
+    from teeter.rendering.renderer import render
+    from teeter.scene.tower import scene_from_dict
 
     out.mkdir(parents=True)
     (out / INCOMPLETE).write_bytes(b"")
@@ -325,9 +325,9 @@ def _write_db(
 
 def _first_and_top(row: pd.Series) -> tuple[str, int]:
     """A scene's first block(s) to move (JSON list, empty when it stands) and its top block."""
-    from ..physics import first_moved
-    from ..scenes import scene_from_dict
-    from ..scoring import top_block
+    from teeter.judge.scoring import top_block
+    from teeter.physics.simulation import first_moved
+    from teeter.scene.tower import scene_from_dict
 
     first = first_moved(list(row["first_exceeded"]) if row["first_exceeded"] is not None else [])
     return json.dumps(first), top_block(scene_from_dict(json.loads(row["scene"]), check=False))

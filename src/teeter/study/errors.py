@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from ..errors import TeeterError
+from teeter.base.errors import TeeterError
 
 
 class StudyError(TeeterError, ValueError):

@@ -9,9 +9,9 @@ from pathlib import Path
 
 import pandas as pd
 
-from ..files import atomic_path
-from .database import CLICK_COLUMNS, _has_table, connect
-from .errors import StudyError
+from teeter.base.files import atomic_path
+from teeter.study.database import CLICK_COLUMNS, _has_table, connect
+from teeter.study.errors import StudyError
 
 
 @dataclass(frozen=True)

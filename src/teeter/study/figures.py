@@ -9,11 +9,11 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from .. import __version__
-from ..files import atomic_path
-from .agreement import PARAMETERS, _by
-from .answers import Pictures
-from .ratings import RATINGS
+from teeter import __version__
+from teeter.base.files import atomic_path
+from teeter.study.agreement import PARAMETERS, _by
+from teeter.study.answers import Pictures
+from teeter.study.ratings import RATINGS
 
 
 def _figures(

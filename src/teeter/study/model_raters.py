@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pandas as pd
 
-from ..ratings import MODEL_PREFIX, rating_from_p_fall
-from .database import _MODEL_SCHEMA, _has_table, _now, _write, command_line, connect
-from .errors import StudyError
+from teeter.judge.ratings import MODEL_PREFIX, rating_from_p_fall
+from teeter.study.database import _MODEL_SCHEMA, _has_table, _now, _write, command_line, connect
+from teeter.study.errors import StudyError
 
 
 def add_model(db: str | Path, ratings: str | Path, *, command: str | None = None) -> tuple[str, int]:
@@ -18,7 +18,7 @@ def add_model(db: str | Path, ratings: str | Path, *, command: str | None = None
     baseline JSON (``teeter baseline ... --out FILE.json``) whose ``predictions`` give p_fall per scene,
     by the documented cut points (:data:`teeter.study.ratings.RATING_CUTS`). Stored in ``model_ratings``
     under a ``model:...`` rater name; returns (rater, ratings stored)."""
-    from ..baselines import ipe_ratings
+    from teeter.judge.baselines import ipe_ratings
 
     path = Path(ratings)
     if not path.is_file():

@@ -5,7 +5,7 @@ People answer 1 "Definitely unstable" ... 5 "Definitely stable". For scoring, 1-
 *unstable* and 4-5 as *stable*, as in the paper; 3 "Cannot tell" by :data:`CANNOT_TELL_CHOICES`.
 A model answers by the cut points :data:`RATING_CUTS` on its p_fall (:func:`rating_from_p_fall`)
 under a rater name that starts with ``model:`` so it is never taken for a person; those two live
-in :mod:`teeter.ratings`, below the judges that answer with them, and are re-exported here.
+in :mod:`teeter.judge.ratings`, below the judges that answer with them, and are re-exported here.
 """
 
 from __future__ import annotations
@@ -15,11 +15,11 @@ import math
 import numpy as np
 import pandas as pd
 
-from ..ratings import MODEL_PREFIX as MODEL_PREFIX
-from ..ratings import RATING_CUTS as RATING_CUTS
-from ..ratings import model_rater as model_rater
-from ..ratings import rating_from_p_fall as rating_from_p_fall
-from .errors import StudyError
+from teeter.judge.ratings import MODEL_PREFIX as MODEL_PREFIX
+from teeter.judge.ratings import RATING_CUTS as RATING_CUTS
+from teeter.judge.ratings import model_rater as model_rater
+from teeter.judge.ratings import rating_from_p_fall as rating_from_p_fall
+from teeter.study.errors import StudyError
 
 RATINGS: tuple[tuple[int, str, str], ...] = (
     (1, "Definitely unstable", "definitely at least one block will move/fall"),

@@ -1,5 +1,5 @@
 """The study report's text: the blocks (headings, paragraphs, tables, figures) that
-:func:`teeter.report.write` turns into report.md and report.html, read from summary.json's numbers."""
+:func:`teeter.base.report.write` turns into report.md and report.html, read from summary.json's numbers."""
 
 from __future__ import annotations
 
@@ -7,11 +7,20 @@ from typing import Any
 
 import pandas as pd
 
-from .. import paper, psychometric
-from ..report import MISSING, Block, Figure, Heading, Paragraph, Table, percent, percent_range
-from ..results import code_text
-from .agreement import GALLERY_KINDS, PARAMETERS
-from .ratings import CONFIDENCE_BINS, RATINGS
+from teeter.base.report import (
+    MISSING,
+    Block,
+    Figure,
+    Heading,
+    Paragraph,
+    Table,
+    code_text,
+    percent,
+    percent_range,
+)
+from teeter.judge import paper, psychometric
+from teeter.study.agreement import GALLERY_KINDS, PARAMETERS
+from teeter.study.ratings import CONFIDENCE_BINS, RATINGS
 
 
 def _ab(h: float | None, m: float | None) -> str:
