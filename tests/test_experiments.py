@@ -280,10 +280,18 @@ def test_reproduce_writes_results_json_with_the_documented_shape(data: Path, tmp
     res = reproduce(out, TINY, device="cpu", workers=1, progress=False)
     on_disk = json.loads((out / "results.json").read_text())
     assert on_disk == res
-    keys = {"intra", "cross", "general", "model", "pretrained", "preset", "data", "runs", "overview"}
-    assert set(res) == keys | {"significance", "versions"}
-    assert res["model"] == "towernet-s" and res["pretrained"] is False and res["preset"]["name"] == "tiny"
-    assert res["preset"]["sampler"] == res["data"]["sampler"] == "paper" and res["data"]["balanced"] is False
+    keys = {"intra", "cross", "general", "model", "pretrained", "data", "runs", "overview"}
+    assert set(res) == keys | {"significance", "parameters", "command", "versions"}
+    assert res["command"] == res["runs"][-1]["command"] and res["versions"] == res["runs"][0]["versions"]
+    assert (
+        res["model"] == "towernet-s"
+        and res["pretrained"] is False
+        and res["parameters"]["preset"]["name"] == "tiny"
+    )
+    assert (
+        res["parameters"]["preset"]["sampler"] == res["data"]["sampler"] == "paper"
+        and res["data"]["balanced"] is False
+    )
     assert set(res["intra"]) == set(GROUPS) and set(res["general"]) == set(GROUPS)
     assert set(res["cross"]) == {"simple_to_complex", "complex_to_simple"}
     made = out / "data-32px"  # reproduce generated it, with the default (paper) sampler
@@ -412,7 +420,10 @@ def test_reproduce_with_the_calibrated_sampler_names_it_in_card_results_and_repo
     card = json.loads((out / "data-32px" / "dataset.json").read_text())
     assert card["parameters"]["sampler"] == "calibrated" and card["parameters"]["balanced"] is True
     assert set(load_index(out / "data-32px")["sampler"]) == {"calibrated"}
-    assert res["preset"]["sampler"] == res["data"]["sampler"] == "calibrated" and res["data"]["balanced"]
+    assert (
+        res["parameters"]["preset"]["sampler"] == res["data"]["sampler"] == "calibrated"
+        and res["data"]["balanced"]
+    )
     assert {c["stable_rate"] for c in res["general"].values()} == {0.5}  # calibrated balances
     assert "--sampler calibrated" in res["runs"][0]["command"]
     top = (out / "report.md").read_text().split("## ")[0]

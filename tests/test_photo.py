@@ -55,7 +55,12 @@ def test_the_photo_preset_generates_trains_and_scores_once(reproduced, photos) -
     res, out = reproduced
     assert (out / "data-cubes-32px" / "index.parquet").exists() and (out / "photo" / "best.pt").exists()
     saved = json.loads((out / "results.json").read_text())
-    assert saved["n"] == 6 and saved["preset"]["per_group"] == 4 and saved["rendered_test"]["n"] == 6
+    assert (
+        saved["n"] == 6
+        and saved["parameters"]["preset"]["per_group"] == 4
+        and saved["rendered_test"]["n"] == 6
+    )
+    assert saved["parameters"]["photos"] == str(Path(photos).resolve())
     assert saved["runs"][-1]["command"].startswith("teeter reproduce --preset photo")
     assert (out / "report.md").exists() and "Lerer, Gross and Fergus" in (out / "report.md").read_text()
     files = sorted(str(x) for x in (photos / "images").iterdir())

@@ -134,6 +134,7 @@ def test_the_report_results_and_gallery_are_written(scored) -> None:
     rec = res["model_record"]
     assert rec["name"] == "paper" and rec["shipped"] and rec["size"] == 64 and len(rec["sha256"]) == 64
     assert res["preprocessing"]["own_sizes"] == {"64x64": 8} and res["versions"]["teeter"]
+    assert res["parameters"]["model"] == "paper" and res["parameters"]["size"] == 64
     csv = pd.read_csv(out / "predictions.csv")
     assert list(csv["correct"]) == [1, 1, 1, 0, 1, 1, 1, 0]
 

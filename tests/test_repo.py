@@ -211,3 +211,16 @@ def test_every_old_flat_path_still_imports_the_module_at_its_new_home_with_a_war
     for old, (same, said) in out.items():
         assert same, old
         assert len(said) == 1 and said[0].startswith(f"teeter.{old} moved to teeter."), (old, said)
+
+
+def test_a_results_file_carries_what_made_it_beside_its_numbers(tmp_path: Path) -> None:
+    from teeter.base.json_files import MadeBy, write_results
+
+    made = MadeBy.now("teeter score p.csv --data D", {"sizes": (64, 128)}, "numpy")
+    stale = {"accuracy": 0.8, "command": "an older command", "versions": {}}
+    record = write_results(tmp_path / "results.json", stale, made)
+    assert json.loads((tmp_path / "results.json").read_text()) == record
+    assert record["accuracy"] == 0.8 and record["command"] == made.command
+    assert record["parameters"] == {"sizes": [64, 128]}  # as JSON holds them, so a reread compares equal
+    assert record["versions"]["numpy"] and "git" in record["versions"]
+    assert MadeBy.of(record) == made

@@ -1,10 +1,14 @@
-"""JSON out: a frame's rows as JSON-ready records and every JSON file written atomically.
-It imports nothing of teeter but :mod:`teeter.base.files`, so any module can use it."""
+"""JSON out: a frame's rows as JSON-ready records, every JSON file written atomically, and the record
+every results file carries of what made it (:class:`MadeBy`, :func:`write_results`). It imports
+nothing of teeter but :mod:`teeter.base.files` (and ``teeter.versions`` when asked), so any module can
+use it."""
 
 from __future__ import annotations
 
 import json
 import math
+from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -26,3 +30,50 @@ def write_json(path: str | Path, data: Any, *, indent: int | None = 2) -> None:
     atomically: the one writer of every JSON file teeter makes whole (cards, run records,
     results), so each is written the same way and never half."""
     atomic_write(path, (json.dumps(data, indent=indent, default=str) + "\n").encode())
+
+
+MADE_BY = ("parameters", "command", "versions")
+"""The keys a results file holds beside its numbers (:class:`MadeBy`)."""
+
+
+@dataclass(frozen=True)
+class MadeBy:
+    """What made a results file (results.json, eval.json), recorded in it beside the numbers: the
+    command (None where Python called), the parameters that decide the numbers, and the versions of
+    teeter (with its git commit) and of the libraries that computed them."""
+
+    command: str | None
+    parameters: Mapping[str, Any]
+    versions: Mapping[str, Any]
+
+    @classmethod
+    def now(cls, command: str | None, parameters: Mapping[str, Any], *packages: str) -> MadeBy:
+        """This run's record: ``parameters`` as JSON will hold them, the versions of ``packages``."""
+        from teeter import versions
+
+        return cls(command, json.loads(json.dumps(dict(parameters), default=str)), versions(*packages))
+
+    @classmethod
+    def of(cls, record: Mapping[str, Any]) -> MadeBy:
+        """The record a results file already holds."""
+        return cls(record.get("command"), record.get("parameters") or {}, record.get("versions") or {})
+
+    def stamp(self, numbers: Mapping[str, Any]) -> dict[str, Any]:
+        """``numbers`` with this record beside them, as every results file holds them."""
+        kept = {k: v for k, v in numbers.items() if k not in MADE_BY}
+        return {
+            **kept,
+            "parameters": dict(self.parameters),
+            "command": self.command,
+            "versions": dict(self.versions),
+        }
+
+
+def write_results(
+    path: str | Path, numbers: Mapping[str, Any], made: MadeBy, *, indent: int | None = 2
+) -> dict[str, Any]:
+    """The one writer of results files: ``numbers`` stamped with ``made`` (:meth:`MadeBy.stamp`),
+    written whole by :func:`write_json`; returns what it wrote."""
+    record = made.stamp(numbers)
+    write_json(path, record, indent=indent)
+    return record

@@ -12,7 +12,7 @@ from typing import Any
 import pandas as pd
 
 from teeter import versions
-from teeter.base.json_files import write_json
+from teeter.base.json_files import MadeBy, write_results
 from teeter.base.report import Heading, Paragraph, code_text
 from teeter.experiments.cells import cell
 from teeter.experiments.paper_tables import blocks_judge_text
@@ -148,24 +148,20 @@ def score_file(
         beside,
     ]
     write_report(out, f"teeter score: {path.name}", opening, results)
-    record = {
+    numbers = {
         **summary(results),
         "pooled": pooled,
-        "predictions": str(path),
-        "data": str(data),
         "scored": len(scored),
         "ignored_train_rows": ignored,
         "judges": {
             name: {"pooled": cell(j["pooled"]), "groups": {g: cell(m) for g, m in j["groups"].items()}}
             for name, j in judges.items()
         },
-        "command": command,
-        "versions": versions("numpy", "pandas"),
         "trained_scene_warnings": trained,
         "overview": lines,
     }
-    write_json(out / "results.json", record)
-    return record
+    made = MadeBy.now(command, {"predictions": str(path), "data": str(data)}, "numpy", "pandas")
+    return write_results(out / "results.json", numbers, made)
 
 
 def trained_warnings(predictions: Path, rows: pd.DataFrame) -> list[str]:

@@ -36,10 +36,10 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from teeter import __version__, versions
+from teeter import __version__
 from teeter.base.errors import TeeterError, user_stacklevel
 from teeter.base.files import atomic_path, sha256_file, writable_folder
-from teeter.base.json_files import json_records
+from teeter.base.json_files import MadeBy, json_records, write_results
 from teeter.base.report import (
     MISSING,
     Block,
@@ -268,7 +268,7 @@ def evaluate_photos(
     ``people``); ``kappa_human_majority`` and ``human_fraction_correlation`` (p_fall against the
     fraction of people who said "falls": Pearson and Spearman) for the model; ``photos``, one
     record per photo; ``gallery``; and the record of what made it: ``model_record`` (name, path,
-    sha256, architecture, input size), ``photo_folder``, ``preprocessing``, ``versions``, ``command``.
+    sha256, architecture, input size), ``photo_folder``, ``preprocessing``, ``parameters``, ``command``, ``versions``.
 
     Every input is checked, and every photo read, before anything is written (PhotoError,
     TrainError, CheckpointError or PathError otherwise); each file is written atomically.
@@ -312,7 +312,22 @@ def evaluate_photos(
         }
     )
     galleries = _galleries(per_photo, gallery)
-    result: dict[str, Any] = {
+    asked = {
+        "model": str(model),
+        "photos": str(found.folder.resolve()),
+        "size": meta["size"],
+        "gallery": gallery,
+    }
+    made = MadeBy.now(
+        command,
+        asked,
+        "numpy",
+        "pandas",
+        "scipy",
+        "torch",
+        "pillow",
+    )
+    numbers: dict[str, Any] = {
         "n": table["n"],
         "accuracy": table["accuracy"],
         "ci95": table["ci95"],
@@ -334,9 +349,8 @@ def evaluate_photos(
             "size": meta["size"],
             "own_sizes": _own_sizes(found.paths()),
         },
-        "versions": versions("numpy", "pandas", "scipy", "torch", "pillow"),
-        "command": command,
     }
+    result = made.stamp(numbers)
     figures = {
         kind: _gallery_figure(frame, found, out / f"gallery_{kind}.png") for kind, frame in galleries.items()
     }
@@ -349,10 +363,7 @@ def evaluate_photos(
 
     blocks = _report(result, found, figures, gallery)
     report.write(blocks, out / "report.md", out / "report.html", title=_title(result))
-    from teeter.experiments.results import write_json
-
-    write_json(out / "results.json", result)
-    return result
+    return write_results(out / "results.json", result, made)
 
 
 def _judge(falls: np.ndarray, answers: np.ndarray | None, majority: np.ndarray | None) -> dict[str, Any]:

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from teeter import versions
-from teeter.base.json_files import write_json
+from teeter.base.json_files import MadeBy, write_results
 from teeter.base.report import Figure
 from teeter.data.dataset import GenerateConfig, load_card
 from teeter.experiments import explain
@@ -91,14 +91,14 @@ def reproduce_photo(
         ),
     ]
     res.update(
-        preset=asdict(preset),
         rendered_test={k: pooled[k] for k in ("accuracy", "n", "ci95", "roc_auc")},
         best_val_accuracy=ev["best_val_accuracy"],
         runs=runs,
         overview=lines,
     )
-    write_json(out / "results.json", res)
-    return res
+    scored = MadeBy.of(res)
+    made = MadeBy(command, {**scored.parameters, "preset": asdict(preset)}, scored.versions)
+    return write_results(out / "results.json", res, made)
 
 
 def _machine() -> str:
@@ -226,16 +226,14 @@ def reproduce(
     say(f"report: {out / 'report.md'}, report.html and results.json")
     opening.append(example_figure(data, out))
     write_report(out, "To Fall Or Not To Fall: reproduction report", opening, done)
-    res = {
+    numbers = {
         **experiments_summary(done, ec),
-        "preset": json.loads(json.dumps(asdict(ps))),
         "data": {k: card["parameters"].get(k) for k in ("sampler", "balanced", "size", "camera", "seed")},
         "runs": runs,
-        "versions": runs[0]["versions"] if runs and "versions" in runs[0] else versions("torch", "numpy"),
         "overview": lines,
     }
-    write_json(out / "results.json", res)
-    return res
+    made = MadeBy(runs[-1]["command"], {"preset": asdict(ps)}, runs[0]["versions"])
+    return write_results(out / "results.json", numbers, made)
 
 
 def _stages(progress: bool, total: int) -> Callable[[str], None]:

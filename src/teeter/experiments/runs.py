@@ -19,8 +19,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-from teeter import versions
-from teeter.base.json_files import write_json
+from teeter.base.json_files import MadeBy, write_results
 from teeter.data.dataset import load_index
 from teeter.experiments.cells import cell
 from teeter.experiments.config import ExperimentConfig
@@ -215,7 +214,7 @@ def run_experiments(ec: ExperimentConfig, which: str = "all") -> dict[str, dict[
     finally:
         progress.close()
     if set(done) == set(EXPERIMENTS):
-        write_json(Path(ec.out) / "results.json", experiments_summary(done, ec))
+        write_results(Path(ec.out) / "results.json", experiments_summary(done, ec), made_by(ec))
     return done
 
 
@@ -235,12 +234,14 @@ def _finish(
 
     out = Path(ec.out) / setup.name
     sweep_temp(out)
-    result["config"] = json.loads(json.dumps(asdict(ec)))
-    result["versions"] = versions("torch", "numpy")
     result["figures"] = write_tables(setup, result, out, Path(ec.out))
     curves = psychometric_curves(folders, load_index(ec.data))
     if curves:
         result["psychometric"] = {label: psychometric.records(t) for label, t in curves.items()}
         result["figures"].append(plot_psychometric(setup, curves, out, Path(ec.out)))
-    write_json(out / "results.json", result)
-    return result
+    return write_results(out / "results.json", result, made_by(ec))
+
+
+def made_by(ec: ExperimentConfig) -> MadeBy:
+    """What made an experiment's results: its :class:`ExperimentConfig` and the versions."""
+    return MadeBy.now(None, asdict(ec), "torch", "numpy")

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from teeter import versions
+from teeter.base.json_files import MadeBy
 from teeter.judge.baseline_report import comparison_table as comparison_table
 from teeter.judge.baseline_report import grid_table as grid_table
 from teeter.judge.baseline_report import group_table as group_table
@@ -426,7 +426,6 @@ def evaluate(
         "model": _model_name(method, params.get("sigma")),
         "groups": scores["groups"],
         "pooled": scores["pooled"],
-        "parameters": params,
     }
     if fit is not None:
         out["fit"] = fit
@@ -436,10 +435,8 @@ def evaluate(
         joined = psychometric.join(pd.DataFrame(preds), df, f"{method} predictions")
         out["psychometric"] = psychometric.records(psychometric.curve_of(joined))
     out["data"] = str(data)
-    out["command"] = command
-    out["versions"] = versions("numpy", "scipy", "pybullet")
     out["predictions"] = preds
-    return out
+    return MadeBy.now(command, params, "numpy", "scipy", "pybullet").stamp(out)
 
 
 def _prediction(sid: str, group: str, stable: bool, p_fall: float, **extra: Any) -> dict[str, Any]:

@@ -36,7 +36,7 @@ from teeter import versions as versions
 from teeter.base.errors import TeeterWarning as TeeterWarning
 from teeter.base.files import atomic_path, sweep_temp
 from teeter.base.files import atomic_torch_save as atomic_torch_save
-from teeter.base.json_files import write_json
+from teeter.base.json_files import MadeBy, write_results
 from teeter.data.dataset import DatasetError as DatasetError
 from teeter.data.dataset import load_index
 from teeter.data.verify import DEFAULT_LEVEL
@@ -116,12 +116,13 @@ def evaluate(
     if model.has_masks:
         out["target"] = model.target
         out["masks"] = evaluate_masks(model, data, groups, split, meta["size"], dev, run if write else None)
+    made = MadeBy.now(None, {"run": str(run), "data": str(data), "groups": groups, "split": split}, "torch")
     if write:
         sweep_temp(run, WRITTEN)
         with atomic_path(run / "predictions.csv") as tmp:
             preds.to_csv(tmp, index=False, float_format="%.6f")
-        write_json(run / "eval.json", out)
-    return out
+        write_results(run / "eval.json", out, made)
+    return made.stamp(out)
 
 
 GALLERY = 8
@@ -212,8 +213,7 @@ def train_and_evaluate(
     )
     ev["train_seconds"] = round(result.seconds, 2)
     ev["best_val_accuracy"] = result.best_val_accuracy
-    write_json(Path(cfg.out) / "eval.json", ev)
-    return ev
+    return write_results(Path(cfg.out) / "eval.json", ev, MadeBy.of(ev))
 
 
 __all__ = [
