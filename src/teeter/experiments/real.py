@@ -268,7 +268,8 @@ def evaluate_photos(
     ``people``); ``kappa_human_majority`` and ``human_fraction_correlation`` (p_fall against the
     fraction of people who said "falls": Pearson and Spearman) for the model; ``photos``, one
     record per photo; ``gallery``; and the record of what made it: ``model_record`` (name, path,
-    sha256, architecture, input size), ``photo_folder``, ``preprocessing``, ``parameters``, ``command``, ``versions``.
+    sha256, architecture, input size), ``photo_folder``, ``preprocessing``,
+    ``parameters``, ``command``, ``versions``.
 
     Every input is checked, and every photo read, before anything is written (PhotoError,
     TrainError, CheckpointError or PathError otherwise); each file is written atomically.
