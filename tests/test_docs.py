@@ -299,8 +299,12 @@ def test_every_framing_list_the_docs_show_is_the_one_the_camera_takes() -> None:
 
 def test_every_teeter_name_the_readme_and_docs_use_can_be_imported() -> None:
     """`teeter.x.y` in README.md or docs/*.md names a module or an attribute that exists, so a
-    refactor that moves a name cannot leave the docs pointing at nothing."""
+    refactor that moves a name cannot leave the docs pointing at nothing; and none is an old flat
+    path (those are named once, in docs/architecture.md, as what they were)."""
     import importlib
+    import warnings
+
+    from teeter.base.moved import MOVED
 
     used = {
         (page.name, name)
@@ -314,7 +318,9 @@ def test_every_teeter_name_the_readme_and_docs_use_can_be_imported() -> None:
         parts = name.split(".")
         for i in range(len(parts), 0, -1):
             try:
-                found: Any = importlib.import_module(".".join(parts[:i]))
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", DeprecationWarning)
+                    found: Any = importlib.import_module(".".join(parts[:i]))
             except ImportError:
                 continue
             for attr in parts[i:]:
@@ -322,4 +328,6 @@ def test_every_teeter_name_the_readme_and_docs_use_can_be_imported() -> None:
             break
         if found is None:
             missing.append(f"{page}: {name}")
+        if parts[1] in MOVED and page != "architecture.md":
+            missing.append(f"{page}: {name} is an old path (now teeter.{MOVED[parts[1]]})")
     assert missing == []

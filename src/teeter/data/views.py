@@ -82,14 +82,12 @@ def _outcome_figure(
     title: str,
     camera: Camera,
 ) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     n_moved = len(moved)
     panels = outcome_panels(scene, final, moved, size=size, camera=camera)
-    fig, axes = plt.subplots(1, len(panels), figsize=(3.2 * len(panels), 3.6), squeeze=False)
+    fig = Figure(figsize=(3.2 * len(panels), 3.6))
+    axes = fig.subplots(1, len(panels), squeeze=False)
     for ax, (name, img) in zip(axes[0], panels):
         ax.imshow(img)
         ax.set_title(name, fontsize=10)
@@ -128,10 +126,7 @@ def contact_sheets(
 
     Every picture is read before any sheet is written, so a broken one (ViewError naming it)
     leaves nothing behind; each sheet is written atomically."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     df = load_index(data)
     out_dir = Path(out_dir)
@@ -144,7 +139,8 @@ def contact_sheets(
     for group, rows, pictures in groups:
         cols = min(len(rows), 8)
         nrow = int(np.ceil(len(rows) / cols))
-        fig, axes = plt.subplots(nrow, cols, figsize=(1.8 * cols, 2.0 * nrow), squeeze=False)
+        fig = Figure(figsize=(1.8 * cols, 2.0 * nrow))
+        axes = fig.subplots(nrow, cols, squeeze=False)
         for ax in axes.ravel():
             ax.axis("off")
         for ax, (_, r), img in zip(axes.ravel(), rows.iterrows(), pictures):
@@ -161,10 +157,7 @@ def examples(data: str | Path, out: str | Path, *, split: str = "test") -> Path:
     """One picture of a tower that stands and one of a tower that falls (by Bullet) from each
     group's ``split`` half, at the dataset's own picture size: what a model of that data sees.
     Written atomically to ``out``; ViewError names a picture that is missing or broken."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     index = load_index(data)
     df = index[index["split"] == split].sort_values("candidate", kind="stable")
@@ -183,7 +176,8 @@ def examples(data: str | Path, out: str | Path, *, split: str = "test") -> Path:
                 )
     cols = min(len(tiles), 8) or 1
     nrow = max(1, int(np.ceil(len(tiles) / cols)))
-    fig, axes = plt.subplots(nrow, cols, figsize=(1.6 * cols, 1.9 * nrow), squeeze=False)
+    fig = Figure(figsize=(1.6 * cols, 1.9 * nrow))
+    axes = fig.subplots(nrow, cols, squeeze=False)
     for ax in axes.ravel():
         ax.axis("off")
     for ax, (title, stable, img) in zip(axes.ravel(), tiles):
@@ -194,12 +188,10 @@ def examples(data: str | Path, out: str | Path, *, split: str = "test") -> Path:
 
 
 def _save(fig: Any, path: Path) -> Path:
-    """Write a matplotlib figure to ``path`` as PNG, whole or not at all, and close it."""
-    import matplotlib.pyplot as plt
+    """Write a matplotlib figure to ``path`` as PNG, whole or not at all.
 
-    try:
-        with atomic_path(path) as tmp:
-            fig.savefig(tmp, dpi=100, format="png")
-    finally:
-        plt.close(fig)
+    The figures here are ``matplotlib.figure.Figure`` objects made without pyplot, so drawing them
+    neither switches the caller's backend (a notebook's inline one) nor needs closing."""
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=100, format="png")
     return path

@@ -122,14 +122,12 @@ def plot(curves: Mapping[str, pd.DataFrame], out: str | Path, title: str) -> Pat
     """Draw ``curves`` (label -> :func:`curve` table) on one axis, margin on a symmetric log
     scale, with the share that fell in Bullet from the first curve's towers (dashed) and the edge
     at 0; write the PNG ``out`` atomically."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     from teeter.base.files import atomic_path
 
-    fig, ax = plt.subplots(figsize=(6.2, 3.8))
+    fig = Figure(figsize=(6.2, 3.8))  # no pyplot: a notebook's own backend stays as it was
+    ax = fig.subplots()
     first = next(iter(curves.values()), None)
     if first is not None and len(first) and first["fell"].notna().any():
         ax.plot(first["margin"], first["fell"], "--", color="0.45", lw=1.2, label="fell in Bullet (share)")
@@ -147,11 +145,8 @@ def plot(curves: Mapping[str, pd.DataFrame], out: str | Path, title: str) -> Pat
     ax.legend(fontsize=8, loc="upper right")
     fig.tight_layout()
     out = Path(out)
-    try:
-        with atomic_path(out) as tmp:
-            fig.savefig(tmp, dpi=110, format="png", metadata={"Software": None})
-    finally:
-        plt.close(fig)
+    with atomic_path(out) as tmp:
+        fig.savefig(tmp, dpi=110, format="png", metadata={"Software": None})
     return out
 
 
