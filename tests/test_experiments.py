@@ -401,9 +401,9 @@ def test_the_same_command_twice_gives_the_same_predictions_and_records_its_commi
     assert len(made) >= 1 + 2 + len(GROUPS)  # general, both cross directions, every intra group
     for rel in made:
         assert (tmp_path / "a" / rel).read_bytes() == (tmp_path / "b" / rel).read_bytes(), rel
-    assert {k: v for k, v in a.items() if k not in ("runs", "overview")} == {
-        k: v for k, v in b.items() if k not in ("runs", "overview")
-    }
+    assert {k: v for k, v in a.items() if k not in ("runs", "overview", "command")} == {
+        k: v for k, v in b.items() if k not in ("runs", "overview", "command")
+    }  # the command names its own --out
     here = Path(teeter.__file__).resolve().parents[2]
     git = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True)
     if git.returncode == 0:  # a checkout (CI clones one); a wheel records no commit

@@ -59,14 +59,11 @@ class MadeBy:
         return cls(record.get("command"), record.get("parameters") or {}, record.get("versions") or {})
 
     def stamp(self, numbers: Mapping[str, Any]) -> dict[str, Any]:
-        """``numbers`` with this record beside them, as every results file holds them."""
+        """``numbers`` with this record beside them, as every results file holds them (and as JSON
+        holds them: tuples as lists), so what a writer returns equals what a reader reads."""
         kept = {k: v for k, v in numbers.items() if k not in MADE_BY}
-        return {
-            **kept,
-            "parameters": dict(self.parameters),
-            "command": self.command,
-            "versions": dict(self.versions),
-        }
+        made = {"parameters": self.parameters, "command": self.command, "versions": self.versions}
+        return {**kept, **json.loads(json.dumps(made, default=str))}
 
 
 def write_results(
