@@ -30,10 +30,7 @@ class Titled(Protocol):
 def plot_parameters(shown: Titled, cells: dict[str, Any], out: Path) -> list[Path]:
     """Average accuracy against each scene parameter alone (number of blocks, depth, block sizes),
     ours, the paper's and the constant predictor's; written to ``out/by_parameter.png``."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     ref = paper.TABLES[shown.table]
     params = {
@@ -41,7 +38,8 @@ def plot_parameters(shown: Titled, cells: dict[str, Any], out: Path) -> list[Pat
         "Stacking depth": ("depth", ("2D", "3D")),
         "Block sizes": ("sizes", ("Uni", "NonUni")),
     }
-    fig, axes = plt.subplots(1, 3, figsize=(11, 3.4), gridspec_kw={"width_ratios": [2, 1.2, 1.2]})
+    fig = Figure(figsize=(11, 3.4))
+    axes = fig.subplots(1, 3, gridspec_kw={"width_ratios": [2, 1.2, 1.2]})
     for ax, (title, (attr, levels)) in zip(axes, params.items(), strict=True):
         lines: dict[str, list[float]] = {"ours": [], "paper": [], "constant predictor": []}
         for lv in levels:
@@ -62,7 +60,6 @@ def plot_parameters(shown: Titled, cells: dict[str, Any], out: Path) -> list[Pat
     path = out / "by_parameter.png"
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110, format="png")
-    plt.close(fig)
     return [path]
 
 

@@ -447,17 +447,15 @@ def _gallery_figure(frame: pd.DataFrame, photos: Photos, path: Path) -> Path | N
     """One row of photos with what the label, the model and people said; None for no photos."""
     if frame.empty:
         return None
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
     from PIL import Image
 
     from teeter.rendering.pictures import prepare
 
     cols = min(len(frame), 4)
     nrow = math.ceil(len(frame) / cols)
-    fig, axes = plt.subplots(nrow, cols, figsize=(2.4 * cols, 2.8 * nrow), squeeze=False)
+    fig = Figure(figsize=(2.4 * cols, 2.8 * nrow))
+    axes = fig.subplots(nrow, cols, squeeze=False)
     for ax in axes.ravel():
         ax.axis("off")
     for ax, (_, r) in zip(axes.ravel(), frame.iterrows()):
@@ -467,11 +465,8 @@ def _gallery_figure(frame: pd.DataFrame, photos: Photos, path: Path) -> Path | N
         truth = "falls" if r["falls"] else "stands"
         ax.set_title(f"{r['image']}: {truth}\np_fall {r['p_fall']:.2f}{people}", fontsize=8)
     fig.tight_layout()
-    try:
-        with atomic_path(path) as tmp:
-            fig.savefig(tmp, dpi=100, format="png", metadata={"Software": f"teeter {__version__}"})
-    finally:
-        plt.close(fig)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=100, format="png", metadata={"Software": f"teeter {__version__}"})
     return path
 
 

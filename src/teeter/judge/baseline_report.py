@@ -138,13 +138,11 @@ def plot_margins(
 ) -> Path:
     """Strip plot of the analytic margin of each tower (x, symmetric log scale) by its Bullet label,
     with the band |margin| <= tol where the two may disagree; wrong verdicts drawn as crosses."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     rows = [p for p in predictions if p.get("margin") is not None]
-    fig, ax = plt.subplots(figsize=(7, 2.6))
+    fig = Figure(figsize=(7, 2.6))
+    ax = fig.subplots()
     rng = np.random.default_rng(0)
     for y, stable in ((1, True), (0, False)):
         pts = [p for p in rows if p["stable"] == stable]
@@ -169,5 +167,4 @@ def plot_margins(
     out = Path(out)
     with atomic_path(out) as tmp:
         fig.savefig(tmp, dpi=120, format="png")
-    plt.close(fig)
     return out

@@ -25,13 +25,11 @@ def plot_fall_masks(
 ) -> Path:
     """A gallery, one row per scene: the picture (H x W x 3 uint8), the true fall mask and the
     predicted fall probability (H x W in [0, 1]), side by side; written to ``path``."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure as _Figure
 
     n = len(pictures)
-    fig, axes = plt.subplots(n, 3, figsize=(6.3, 2.1 * n + 0.3), squeeze=False)
+    fig = _Figure(figsize=(6.3, 2.1 * n + 0.3))
+    axes = fig.subplots(n, 3, squeeze=False)
     for row, (pic, t, p, title) in enumerate(zip(pictures, true, predicted, titles, strict=True)):
         for ax, image, name in zip(
             axes[row], (pic, t, p), ("picture", "true fall mask", "predicted p(falls)"), strict=True
@@ -47,7 +45,6 @@ def plot_fall_masks(
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=100, format="png")
-    plt.close(fig)
     return path
 
 

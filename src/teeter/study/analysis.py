@@ -52,10 +52,6 @@ def analyze(
 ) -> Path:
     """Write the paper's human-study analysis for the answers given so far to ``out``
     (report.md, report.html, summary.json, per_group.csv, figures/) and return report.md."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-
     ans = ratings_frame(db)
     if ans.empty:
         raise StudyError(f"{db} has no answers yet; nothing to analyse")

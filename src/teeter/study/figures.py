@@ -26,10 +26,11 @@ def _figures(
     figs: Path,
     gallery: int,
 ) -> dict[str, str]:
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     made: dict[str, str] = {}
-    fig, axes = plt.subplots(1, 3, figsize=(11, 3.4), gridspec_kw={"width_ratios": [4, 2, 2]})
+    fig = Figure(figsize=(11, 3.4))
+    axes = fig.subplots(1, 3, gridspec_kw={"width_ratios": [4, 2, 2]})
     for ax, (col, title) in zip(axes, PARAMETERS, strict=True):
         rows = per_param[col]
         labels = [f"{r['value']}B" if col == "n_blocks" else str(r["value"]) for r in rows]
@@ -47,7 +48,8 @@ def _figures(
     fig.tight_layout()
     made["parameters"] = _save(fig, figs / "parameters_alone.png")
 
-    fig, axes = plt.subplots(1, 2 if hist_m else 1, figsize=(9 if hist_m else 4.5, 3.4), squeeze=False)
+    fig = Figure(figsize=(9 if hist_m else 4.5, 3.4))
+    axes = fig.subplots(1, 2 if hist_m else 1, squeeze=False)
     names = [f"{n}\n{name.replace(' ', chr(10), 1)}" for n, name, _ in RATINGS]
     axes[0][0].bar(range(1, 6), hist_h, color="#4a7ab8")
     axes[0][0].set_title("Human ratings")
@@ -65,7 +67,8 @@ def _figures(
         rng = np.random.default_rng(0)
         for col, title in PARAMETERS:
             values = [v for v, _ in _by(with_p, col)]
-            fig, axes = plt.subplots(1, len(values), figsize=(3 * len(values), 3), squeeze=False, sharey=True)
+            fig = Figure(figsize=(3 * len(values), 3))
+            axes = fig.subplots(1, len(values), squeeze=False, sharey=True)
             for ax, v in zip(axes[0], values, strict=True):
                 f = with_p[with_p[col] == v]
                 ax.scatter(f["rating"] + rng.uniform(-0.15, 0.15, len(f)), f["p_stable"], s=12, alpha=0.6)
@@ -86,7 +89,8 @@ def _figures(
         shown = frame.head(gallery)
         if shown.empty:
             continue
-        fig, axes = plt.subplots(1, len(shown), figsize=(2.2 * len(shown), 2.6), squeeze=False)
+        fig = Figure(figsize=(2.2 * len(shown), 2.6))
+        axes = fig.subplots(1, len(shown), squeeze=False)
         for ax, (_, r) in zip(axes[0], shown.iterrows(), strict=True):
             path = pictures.path(r["scene_id"])
             if path is not None:
@@ -103,9 +107,6 @@ def _figures(
 
 
 def _save(fig: Any, path: Path) -> str:
-    import matplotlib.pyplot as plt
-
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110, format="png", metadata={"Software": f"teeter {__version__}"})
-    plt.close(fig)
     return f"figures/{path.name}"
