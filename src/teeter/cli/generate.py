@@ -101,6 +101,27 @@ def add_parser(sub: Subparsers) -> None:
         "--no-mask", dest="mask", action="store_const", const=False, help="pictures only, no masks"
     )
     g.add_argument(
+        "--depth",
+        action="store_true",
+        default=gen("depth"),
+        help="also write a depth map beside each picture of every view: 16-bit PNG, z-depth in mm, "
+        "0 for the background (docs/dataset.md#depth-and-views)",
+    )
+    views = g.add_mutually_exclusive_group()
+    views.add_argument(
+        "--views",
+        metavar="N",
+        default=None,
+        help="draw each scene through N cameras evenly spaced in yaw around the tower, the first "
+        "the dataset's own; each view's camera goes into views.parquet (default: one picture)",
+    )
+    views.add_argument(
+        "--yaws",
+        metavar="DEGREES",
+        default=None,
+        help="the views as turns about the tower in degrees, e.g. 0,90,180 (the first 0)",
+    )
+    g.add_argument(
         "--nudges",
         type=int,
         default=gen("nudges"),
@@ -136,6 +157,7 @@ def add_parser(sub: Subparsers) -> None:
 def run(args: argparse.Namespace) -> int:
     """Make (or resume) the dataset in --out and print its counts."""
     from teeter.data.dataset import GenerateConfig, generate, load_card
+    from teeter.data.depthviews import parse_views
     from teeter.scene.randomize import parse
     from teeter.scene.samplers import get_sampler, sampler_for
     from teeter.scene.tower import parse_groups
@@ -149,6 +171,7 @@ def run(args: argparse.Namespace) -> int:
     if nonuni and sampler == "cubes":
         raise UsageError("--size-sigma and --size-delta shape the paper's NonUni blocks; the cubes are equal")
     tower = get_sampler(sampler).params(**nonuni)
+    views = parse_views(args.views, args.yaws)
     config = GenerateConfig(
         groups=groups,
         balanced=args.balanced,
@@ -156,7 +179,9 @@ def run(args: argparse.Namespace) -> int:
         sampler=sampler,
         camera=camera_arg(args, get_sampler(sampler).camera),
         randomize=parse(args.randomize) if args.randomize is not None else None,
+        views=views,
         **given(args, "per_group", "size", "seed", "nudges", "engine", "early_exit", "mask", "split"),
+        **given(args, "depth"),
     )
     executor = None
     if args.scheduler_timeout <= 0:

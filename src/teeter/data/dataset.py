@@ -46,6 +46,7 @@ from teeter.data.datafolder import load_index as load_index
 from teeter.data.datafolder import picture_path as picture_path
 from teeter.data.datafolder import read_file as read_file
 from teeter.data.datafolder import sha256 as sha256
+from teeter.data.depthviews import view_pictures, view_rows, write_pictures, write_views
 from teeter.data.genconfig import DEFAULT_SEED as DEFAULT_SEED
 from teeter.data.genconfig import MAX_PER_GROUP as MAX_PER_GROUP
 from teeter.data.genconfig import MAX_SEED as MAX_SEED
@@ -114,6 +115,8 @@ class SceneTask:
     label whose quota is full is rejected anyway, so it gets neither nudges nor a picture."""
     engine: str = DEFAULT_ENGINE
     early_exit: bool = False
+    depth: bool = False
+    views: tuple[float, ...] | None = None
 
 
 @dataclass
@@ -128,6 +131,9 @@ class SceneOutcome:
     mask_png: bytes | None
     seconds: float
     fall_png: bytes | None = None
+    views: list[dict[str, Any]] | None = None
+    """Every view's camera and pictures (:func:`~teeter.data.depthviews.view_pictures`), with depth or
+    views."""
 
     @property
     def scene_id(self) -> str:
@@ -156,6 +162,9 @@ def make_scene(task: SceneTask) -> SceneOutcome:
     if task.nudges:
         sim.fragile = is_fragile(scene, sim.stable, rng, task.physics, nudges=task.nudges, **how)
     pic = render(scene, task.size, camera=task.camera)
+    views = None
+    if task.depth or task.views is not None:
+        views = view_pictures(scene, pic, task.camera, task.views, mask=task.mask, depth=task.depth)
     return SceneOutcome(
         task.group,
         task.index,
@@ -165,6 +174,7 @@ def make_scene(task: SceneTask) -> SceneOutcome:
         pic.mask_png() if task.mask else None,
         time.perf_counter() - t0,
         pic.fall_mask_png(sim.moved) if task.mask else None,
+        views,
     )
 
 
@@ -181,13 +191,18 @@ def with_look(scene: Scene, look: dict[str, float], camera: Camera, style: str) 
     return Scene(blocks, meta)
 
 
-def _ledger_row(outcome: SceneOutcome, accepted: bool, paths: dict[str, str | None]) -> dict[str, Any]:
+def _ledger_row(
+    outcome: SceneOutcome,
+    accepted: bool,
+    paths: dict[str, str | None],
+    views: list[dict[str, Any]] | None = None,
+) -> dict[str, Any]:
     data = {"image": outcome.png, "mask": outcome.mask_png, "fall_mask": outcome.fall_png}
     pictures: dict[str, Any] = {}
     for kind in PICTURES:
         if paths.get(kind) is not None and data[kind] is not None:
             pictures.update({f"{kind}_sha256": sha256(data[kind]), f"{kind}_bytes": len(data[kind])})
-    return {
+    row = {
         "index": outcome.index,
         "scene_id": outcome.scene_id,
         "accepted": accepted,
@@ -198,6 +213,7 @@ def _ledger_row(outcome: SceneOutcome, accepted: bool, paths: dict[str, str | No
         "sim": outcome.sim.to_dict(),
         "seconds": round(outcome.seconds, 4),
     }
+    return row if views is None else {**row, "views": views}
 
 
 # --- generation -----------------------------------------------------------------------------
@@ -322,6 +338,8 @@ def _generate_group(
             want_unstable=not config.balanced or need_u > 0,
             engine=config.engine,
             early_exit=config.early_exit,
+            depth=config.depth,
+            views=config.views,
         )
 
     tasks = (task(k) for k in _count(len(rows)))
@@ -330,19 +348,23 @@ def _generate_group(
         for outcome in stream:
             ok = accepts(outcome.sim.stable, need_s, need_u, accepted, config)
             paths: dict[str, str | None] = {}
+            views = None
             if ok:
                 made = {"image": outcome.png, "mask": outcome.mask_png, "fall_mask": outcome.fall_png}
                 for kind, data in made.items():
                     if data is not None:
                         paths[kind] = picture_path(kind, group, outcome.scene_id)
                         put(paths[kind], data)
+                if outcome.views is not None:
+                    own = {kind: (paths.get(kind), made[kind]) for kind in ("image", "mask")}
+                    views = write_pictures(outcome.views, group, outcome.scene_id, own, put)
                 accepted += 1
                 if outcome.sim.stable:
                     need_s -= 1
                 else:
                     need_u -= 1
                 bar.update(1)
-            ledger.write((json.dumps(_ledger_row(outcome, ok, paths)) + "\n").encode())
+            ledger.write((json.dumps(_ledger_row(outcome, ok, paths, views)) + "\n").encode())
             ledger.flush()
             if accepted >= config.per_group:
                 break
@@ -518,6 +540,7 @@ def write_index(
     read = read or (lambda rel: (out / rel).read_bytes())
     schema = index_schema(config)
     groups_card: dict[str, dict[str, Any]] = {}
+    view_parts = []
     with atomic_path(out / "index.parquet") as tmp:
         with pq.ParquetWriter(tmp, schema) as writer:
             for group in config.groups:
@@ -528,6 +551,9 @@ def write_index(
                     raise DatasetError(f"{group}: {made}")
                 assert list(index_rows[0]) == schema.names
                 writer.write_table(pa.Table.from_pylist(index_rows, schema=schema))
+                if config.depth or config.views is not None:
+                    taken = [r for r in rows if r["accepted"]][: config.per_group]
+                    view_parts.append(view_rows(taken, group))
                 last = max(r["candidate"] for r in index_rows)
                 considered = [r for r in rows if r["index"] <= last]
                 frag = [r["fragile"] for r in index_rows if r["fragile"] is not None]
@@ -543,18 +569,21 @@ def write_index(
                     "seconds_per_candidate": round(float(np.mean([r["seconds"] for r in considered])), 4),
                 }
         index_sum = checksum(tmp)
+    sums = {"index.parquet": index_sum}
+    if view_parts:
+        sums["views.parquet"] = write_views(out, view_parts)
     counts = {k: sum(g[k] for g in groups_card.values()) for k in ("scenes", "stable", "train", "test")}
     card = {
         "name": name or out.name,
         "made_by": f"teeter {__version__}",
         "command": command or command_for(config, out),
-        "parameters": json.loads(json.dumps({**asdict(config), **config.identity()})),
+        "parameters": json.loads(json.dumps({"groups": config.groups, **config.identity()})),
         "versions": versions(*ENGINES[config.engine].distributions, "numpy", "pandas", "pyarrow"),
         "engine": engine_record(config.engine),
         "counts": counts,
         "base_rate_stable": round(counts["stable"] / counts["scenes"], 4),
         "groups": groups_card,
-        "checksums": {"index.parquet": index_sum},
+        "checksums": sums,
         "seconds_last_run": round(seconds, 1),
     }
     write_json(out / "dataset.json", card)

@@ -22,6 +22,7 @@ from typing import Any
 from teeter import __version__
 from teeter.base.storage import is_url
 from teeter.data.datafolder import PICTURES, DatasetError, load_card, read_file, sha256
+from teeter.data.depthviews import with_views
 from teeter.data.verify import VerifyError, require_verified
 
 FORMATS = ("hf",)
@@ -92,6 +93,8 @@ def export_hf(
     table = pq.read_table(io.BytesIO(read_file(data, "index.parquet")))
     schema = table.schema
     pictures = [k for k in PICTURES if k in schema.names and not pa.types.is_null(schema.field(k).type)]
+    table, views = with_views(data, table)
+    pictures += views
     tmp = out.with_name(f".{out.name}.export.tmp")
     if tmp.exists():
         shutil.rmtree(tmp)
@@ -126,7 +129,8 @@ def export_hf(
             "license": license,
             "splits": splits,
             "features": features,
-            "masks": len(pictures) > 1,
+            "masks": "mask" in pictures,
+            "views": views,
             "download_size": size,
             "size_category": _size_category(len(table)),
             "scenes": len(table),

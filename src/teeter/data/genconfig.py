@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from teeter.data.datafolder import DatasetError
+from teeter.data.depthviews import check_views, even_turns
 from teeter.physics.simulation import (
     CHECK_EVERY,
     DEFAULT_ENGINE,
@@ -81,6 +82,13 @@ class GenerateConfig:
     early_exit: bool = False
     """Stop each simulation once its label is settled: a block beyond tau, or the validated stable
     rule (docs/physics.md#the-early-exit); the record then holds the state when it stopped."""
+    depth: bool = False
+    """Write a depth map (16-bit PNG, z-depth in mm) beside each picture of every view
+    (:mod:`teeter.data.depthviews`, docs/dataset.md#depth-and-views)."""
+    views: tuple[float, ...] | None = None
+    """Draw each scene through several cameras: the turns about the tower (degrees), the first 0,
+    the dataset's own camera; None: one picture, no views table. Either this or ``depth`` adds
+    views.parquet, the camera and pictures of every view."""
 
     def __post_init__(self) -> None:
         if self.sampler is None:
@@ -111,12 +119,17 @@ class GenerateConfig:
         MuJoCo engine's settings and window, which give its labels (Bullet's are its own)."""
         d = asdict(self)
         d.pop("groups")
+        for key, off in OPTIONAL.items():
+            if d[key] == off:
+                d.pop(key)  # so a dataset made without them keeps the identity it always had
         settings = engine_settings(self.engine)
         if settings is not None:
             d["engine_settings"] = settings
         return d
 
 
+OPTIONAL = {"depth": False, "views": None}
+"""Settings a dataset records only when set, each with its value when off."""
 MAX_PER_GROUP = 10_000_000
 MAX_SEED = 2**63 - 1
 
@@ -240,7 +253,8 @@ def check_config(config: GenerateConfig) -> None:
         raise DatasetError(f"`size` must be 16 to 2048 px (got {config.size})")
     _check_number("`seed`", config.seed, 0, MAX_SEED, whole=True)
     _check_number("`nudges`", config.nudges, 0, 100, whole=True)
-    for name in ("balanced", "mask", "early_exit"):
+    check_views(config.views)
+    for name in ("balanced", "mask", "early_exit", "depth"):
         value = getattr(config, name)
         if not (isinstance(value, bool) or (name == "mask" and value is None)):
             valid = "True, False or None" if name == "mask" else "True or False"
@@ -340,6 +354,12 @@ def command_for(config: GenerateConfig, out: str | Path) -> str:
         parts.append("--no-mask")
     if config.nudges != 1:
         parts += ["--nudges", str(config.nudges)]
+    if config.depth:
+        parts.append("--depth")
+    if config.views is not None:
+        n = len(config.views)
+        turns = ",".join(f"{t:.17g}" for t in config.views)
+        parts += ["--views", str(n)] if config.views == even_turns(n) else ["--yaws", turns]
     for flag, key in (("--size-sigma", "size_sigma"), ("--size-delta", "size_delta")):
         if hasattr(config.tower, key) and getattr(config.tower, key) != getattr(TowerParams(), key):
             parts += [flag, repr(getattr(config.tower, key))]

@@ -21,7 +21,12 @@ from teeter.base.identity import differ, differing
 from teeter.base.json_files import write_json
 from teeter.base.storage import url_fs
 from teeter.data.datafolder import FOLDERS, PICTURES, DatasetError
+from teeter.data.depthviews import VIEW_FOLDERS, VIEW_PICTURES
 from teeter.data.genconfig import RECORDED_DEFAULTS, GenerateConfig
+
+TREES = (*FOLDERS.values(), VIEW_FOLDERS["depth_map"], "views")
+"""The folders under a dataset that hold its pictures: those of the index, and the depth maps and
+other views of views.parquet (:mod:`teeter.data.depthviews`)."""
 
 
 def read_ledger(path: Path) -> list[dict[str, Any]]:
@@ -216,9 +221,9 @@ class Remote:
         )
 
     def pictures(self) -> set[str]:
-        """The files under images/, masks/ and fall_masks/ at the URL, relative to it."""
+        """The files under the picture folders (:data:`TREES`) at the URL, relative to it."""
         found = set()
-        for sub in FOLDERS.values():
+        for sub in TREES:
             if self.fs.exists(f"{self.root}/{sub}"):
                 found |= {p[len(self.root) + 1 :] for p in self.fs.find(f"{self.root}/{sub}")}
         return found
@@ -227,6 +232,8 @@ class Remote:
         """Upload the ledgers, the card and then the index of the finished dataset in ``local``."""
         for path in sorted((local / "work").glob("*")):
             self.put(f"work/{path.name}", path.read_bytes())
+        if (local / "views.parquet").exists():
+            self.put("views.parquet", (local / "views.parquet").read_bytes())
         self.put("dataset.json", (local / "dataset.json").read_bytes())
         self.put("index.parquet", (local / "index.parquet").read_bytes())
         return f"{self.url}/index.parquet"
@@ -246,13 +253,21 @@ def claim_staging(local: Path, remote: Remote) -> None:
 def sweep(local: Path, groups: tuple[str, ...]) -> None:
     """Remove the temp files a killed run left in a local dataset folder: beside the card and the
     index, among the ledgers, and among each group's pictures."""
-    for folder in (local, local / "work", *(local / sub / g for sub in FOLDERS.values() for g in groups)):
+    views = [p for p in (local / "views").glob("*/*") if p.is_dir()]
+    trees = [local / sub for sub in (*FOLDERS.values(), VIEW_FOLDERS["depth_map"])] + views
+    for folder in (local, local / "work", *(tree / g for tree in trees for g in groups)):
         sweep_temp(folder)
 
 
 def local_pictures(local: Path) -> set[str]:
-    """The files under images/, masks/ and fall_masks/ of a local dataset folder, relative to it."""
-    return {p.relative_to(local).as_posix() for sub in FOLDERS.values() for p in (local / sub).rglob("*.png")}
+    """The files under the picture folders (:data:`TREES`) of a local dataset folder, relative to it."""
+    return {p.relative_to(local).as_posix() for sub in TREES for p in (local / sub).rglob("*.png")}
+
+
+def _paths(row: dict[str, Any]) -> list[str | None]:
+    """The paths of every picture a ledger row records: the index's kinds, then its views'."""
+    views = [v[k] for v in row.get("views") or [] for k in VIEW_PICTURES]
+    return [row.get(k) for k in PICTURES] + views
 
 
 def drop_missing(local: Path, config: GenerateConfig, have: set[str]) -> None:
@@ -264,7 +279,7 @@ def drop_missing(local: Path, config: GenerateConfig, have: set[str]) -> None:
         gone = [
             i
             for i, r in enumerate(rows)
-            if r["accepted"] and any(r.get(k) is not None and r[k] not in have for k in PICTURES)
+            if r["accepted"] and any(rel is not None and rel not in have for rel in _paths(r))
         ]
         if gone:
             lines = path.read_bytes().splitlines(keepends=True)

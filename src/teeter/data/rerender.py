@@ -34,7 +34,7 @@ from teeter.base.identity import differing
 from teeter.base.json_files import write_json
 from teeter.base.storage import is_url
 from teeter.data.datafolder import PICTURES, DatasetError, load_card, picture_path, read_file, sha256
-from teeter.data.genconfig import GenerateConfig
+from teeter.data.genconfig import OPTIONAL, GenerateConfig
 from teeter.rendering.renderer import RenderError, render
 from teeter.scene.camera import Camera
 from teeter.scene.randomize import Randomize, draw, from_record
@@ -156,7 +156,7 @@ def rerender(
         "command": command
         or f"teeter render {source} --out {out} --size {size}" + (" --mask" if masks else ""),
         "parameters": {
-            **params,
+            **{k: v for k, v in params.items() if k not in OPTIONAL},  # no depth maps or views
             "size": size,
             "camera": asdict(camera),
             "mask": masks,

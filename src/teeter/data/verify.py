@@ -36,14 +36,71 @@ def _digest(fs: Any, path: str) -> tuple[str, int]:
     return h.hexdigest(), n
 
 
-def _safe(rel: Any) -> bool:
-    """A picture path the index may hold: relative, inside images/, masks/ or fall_masks/, no ``..``."""
+def _safe(rel: Any, tops: Any = None) -> bool:
+    """A picture path the index may hold: relative, inside images/, masks/ or fall_masks/ (or
+    the folders ``tops``), no ``..``."""
     from teeter.data.datafolder import FOLDERS
 
     if not isinstance(rel, str) or rel.startswith("/") or "\\" in rel:
         return False
     parts = rel.split("/")
-    return parts[0] in FOLDERS.values() and len(parts) > 1 and not {"", ".", ".."} & set(parts)
+    tops = FOLDERS.values() if tops is None else tops
+    return parts[0] in tops and len(parts) > 1 and not {"", ".", ".."} & set(parts)
+
+
+def _picture_problem(
+    fs: Any, root: str, rel: str, row: dict[str, Any], kind: str, full: bool, where: str = "the index"
+) -> str | None:
+    """How the picture ``rel`` differs from the size and SHA-256 that ``row`` (of the table
+    ``where``) records for ``kind``, or None when it matches."""
+    path = f"{root}/{rel}"
+    try:
+        size = fs.size(path)
+    except FileNotFoundError:
+        return f"{rel}: missing"
+    if size != row[f"{kind}_bytes"]:
+        return f"{rel}: {size} bytes, {where} says {row[f'{kind}_bytes']}"
+    raw = fs.cat_file(path)
+    if hashlib.sha256(raw).hexdigest() != row[f"{kind}_sha256"]:
+        return f"{rel}: contents differ from the SHA-256 in {where}"
+    if full and not _decodes(raw):
+        return f"{rel}: matches its SHA-256 but does not decode as a PNG"
+    return None
+
+
+def _views_problems(fs: Any, root: str, card: dict[str, Any], full: bool) -> list[str]:
+    """The problems of views.parquet (a dataset made with depth or views) against the card, and of
+    every picture it lists (view 0's image and mask are the index's, checked with it)."""
+    import pyarrow.parquet as pq
+
+    from teeter.data.datafolder import index_problem
+    from teeter.data.depthviews import VIEW_FOLDERS, VIEW_PICTURES
+
+    recorded = card.get("checksums", {}).get("views.parquet")
+    if recorded is None:
+        return []
+    try:
+        digest, size = _digest(fs, f"{root}/views.parquet")
+    except FileNotFoundError:
+        return ["views.parquet is missing"]
+    problem = index_problem(recorded, digest, size)
+    if problem is not None:
+        return [f"views.parquet: {problem}"]
+    with fs.open(f"{root}/views.parquet", "rb") as f:
+        rows = pq.read_table(f, use_threads=False, pre_buffer=False).to_pylist()
+    problems = []
+    tops = {*VIEW_FOLDERS.values(), "views"}
+    for row in rows:
+        for kind in VIEW_PICTURES:
+            rel = row[kind]
+            if rel is None or (row["view"] == 0 and kind != "depth_map"):
+                continue
+            if not _safe(rel, tops):
+                where = f"{row['scene_id']}: view {row['view']}"
+                problems.append(f"{where} {kind} path {rel!r} is not inside views/ or depths/")
+            elif (found := _picture_problem(fs, root, rel, row, kind, full, "views.parquet")) is not None:
+                problems.append(found)
+    return problems
 
 
 def verify(data: Any, *, full: bool = False) -> list[str]:
@@ -106,21 +163,10 @@ def verify(data: Any, *, full: bool = False) -> list[str]:
                     f"{row['scene_id']}: {kind} path {rel!r} is not inside images/, masks/ or fall_masks/"
                 )
                 continue
-            path = f"{root}/{rel}"
-            try:
-                size = fs.size(path)
-            except FileNotFoundError:
-                problems.append(f"{rel}: missing")
-                continue
-            if size != row[f"{kind}_bytes"]:
-                problems.append(f"{rel}: {size} bytes, the index says {row[f'{kind}_bytes']}")
-                continue
-            raw = fs.cat_file(path)
-            if hashlib.sha256(raw).hexdigest() != row[f"{kind}_sha256"]:
-                problems.append(f"{rel}: contents differ from the SHA-256 in the index")
-            elif full and not _decodes(raw):
-                problems.append(f"{rel}: matches its SHA-256 but does not decode as a PNG")
-    return problems
+            found = _picture_problem(fs, root, rel, row, kind, full)
+            if found is not None:
+                problems.append(found)
+    return problems + _views_problems(fs, root, card, full)
 
 
 def _decodes(raw: bytes) -> bool:

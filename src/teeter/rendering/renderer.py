@@ -36,7 +36,7 @@ from teeter.base.errors import TeeterError
 from teeter.base.files import atomic_write
 from teeter.physics.bullet_world import pb
 from teeter.rendering.pictures import RECORD_KEY
-from teeter.scene.camera import FAR, NEAR, Camera, matrices, to_pixels
+from teeter.scene.camera import FAR, NEAR, Camera, aim, matrices, to_pixels
 from teeter.scene.randomize import NEUTRAL, post
 from teeter.scene.tower import Scene, SceneError, parse_group
 
@@ -73,6 +73,15 @@ class Rendering:
     """H x W int16: the block index seen at each pixel, -1 for ground and background."""
     record: dict[str, Any] = field(default_factory=dict)
     """What the picture shows (:func:`scene_record`), written into its PNG by :meth:`png`."""
+    depth: np.ndarray | None = None
+    """H x W float64: each pixel's z-depth, the distance (m) from the eye along the optical axis to
+    the block or ground seen there; NaN where neither is (the background). :mod:`teeter.data.depthviews`
+    stores it."""
+    view: tuple[float, ...] = ()
+    projection: tuple[float, ...] = ()
+    """The view and projection matrices the picture was drawn with (pybullet's column-major 16)."""
+    target: tuple[float, ...] = ()
+    """The point the camera was aimed at (world, m; :func:`teeter.scene.camera.aim`)."""
 
     def png(self) -> bytes:
         """The picture as PNG bytes, carrying :attr:`record` as a text chunk (``teeter``) so that
@@ -342,6 +351,7 @@ def render(
             )
             bodies[body] = k
         view, proj = matrices(frame or scene, camera)
+        target = tuple(float(v) for v in aim(frame or scene, camera)[1])
         if look:
             view = _rolled(view, float(look["roll"]))
         _, _, rgba, depth, seg = pb.getCameraImage(
@@ -368,8 +378,8 @@ def render(
         mask[seg == body] = k
     rgb = rgba[..., :3].astype(np.float64)
     on_block = mask >= 0
+    distance = _eye_distance(np.asarray(depth, dtype=np.float64).reshape(size, size))
     if not cloth:
-        distance = _eye_distance(np.asarray(depth, dtype=np.float64).reshape(size, size))
         near = _nearest(lo, hi, view)
         fade = np.clip(DEPTH_FADE * (distance - near), 0.0, MAX_FADE)
         rgb[on_block] *= (1.0 - fade[on_block])[:, None]
@@ -383,9 +393,25 @@ def render(
     out = np.clip(np.rint(rgb), 0, 255).astype(np.uint8)
     if not cloth:
         out[seg < 0] = (background * 255).astype(np.uint8)
+    z = np.where(seg >= 0, distance, np.nan)
     if look:
         out, mask = post(out, look, mask)
-    return Rendering(out, mask, scene_record(scene))
+        z = _cropped(z, look)
+    return Rendering(out, mask, scene_record(scene), z, tuple(view), tuple(proj), target)
+
+
+def _cropped(z: np.ndarray, look: dict) -> np.ndarray:
+    """A depth map through the look's crop, resampled nearest as :func:`teeter.scene.randomize.post`
+    resamples the block mask, so depth and mask stay pixel for pixel aligned."""
+    crop = float(look.get("crop", 1.0))
+    if crop >= 1.0:
+        return z
+    size = z.shape[0]
+    side = crop * size
+    x0, y0 = (float(look.get(k, 0.5)) * (size - side) for k in ("crop_x", "crop_y"))
+    box = (x0, y0, x0 + side, y0 + side)
+    cropped = Image.fromarray(z.astype(np.float32), "F").resize((size, size), Image.NEAREST, box=box)
+    return np.asarray(cropped).astype(np.float64)
 
 
 def _paint(color: tuple[float, float, float] | None, look: dict | None) -> list[float]:

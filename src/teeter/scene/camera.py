@@ -135,6 +135,13 @@ def _ndc(points: np.ndarray, view: Sequence[float], proj: Sequence[float]) -> np
 def matrices(scene: Scene, camera: Camera = Camera()) -> tuple[tuple[float, ...], tuple[float, ...]]:
     """View and projection matrices (pybullet's column-major 16-tuples) that centre ``scene``'s
     bounding box in the picture and, by the camera's framing, fill it or keep the metric scale."""
+    eye, target = aim(scene, camera)
+    return view_matrix(eye, target, [0, 0, 1]), projection_matrix(camera.fov, 1.0, NEAR, FAR)
+
+
+def aim(scene: Scene, camera: Camera = Camera()) -> tuple[np.ndarray, np.ndarray]:
+    """Where the camera of :func:`matrices` stands and the point it looks at (world, m): the
+    framing's result, which a dataset's views record."""
     corners = _corners(scene)
     back, right = camera.back, camera.right
     up = np.cross(right, -back)
@@ -150,7 +157,7 @@ def matrices(scene: Scene, camera: Camera = Camera()) -> tuple[tuple[float, ...]
         foot = scene.blocks[0].position
         target = np.array([foot[0], foot[1], GROUND_LIFT * camera.span])
         distance = camera.span / 2 / tan
-        return view_matrix(target + distance * back, target, [0, 0, 1]), proj
+        return target + distance * back, target
     for _ in range(5):
         view = view_matrix(target + distance * back, target, [0, 0, 1])
         ndc = _ndc(corners, view, proj)[:, :2]
@@ -159,8 +166,7 @@ def matrices(scene: Scene, camera: Camera = Camera()) -> tuple[tuple[float, ...]
         target = target + distance * tan * (mid[0] * right + mid[1] * up)
         if camera.framing == "auto" or extent > FILL:
             distance *= extent / FILL
-    view = view_matrix(target + distance * back, target, [0, 0, 1])
-    return view, proj
+    return target + distance * back, target
 
 
 def to_pixels(points: np.ndarray, size: int, view: Sequence[float], proj: Sequence[float]) -> np.ndarray:
