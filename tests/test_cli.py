@@ -207,6 +207,7 @@ def _code_choices() -> dict[str, tuple[str, ...]]:
     from teeter.physics.simulation import ENGINES
     from teeter.scene.camera import FRAMINGS
     from teeter.scene.samplers import SAMPLERS
+    from teeter.study.feedback import FEEDBACK
     from teeter.study.ratings import CANNOT_TELL_CHOICES
 
     return {
@@ -223,6 +224,7 @@ def _code_choices() -> dict[str, tuple[str, ...]]:
         "generate split": SPLITS,
         "baseline split": HALVES,
         "format": FORMATS,
+        "feedback": FEEDBACK,
     }
 
 

@@ -125,7 +125,15 @@ def test_the_quickstart_notebook_runs_top_to_bottom(tmp_path: Path) -> None:
     assert len(groups) >= 2 and set(index["split"]) == {"train", "test"}
     assert sorted(p.stem for p in (out / "sheets").glob("*.png")) == sorted(groups)
     assert images(section(nb, "## Look at the pictures")) == len(groups)
-    assert images(section(nb, "## Watch a tower fall")) == 1
+    fall = section(nb, "## Watch a tower fall")
+    assert images(fall) == 1  # the strip
+    html = "".join(o.get("data", {}).get("text/html", "") for o in fall.outputs)
+    frames = int(re.search(r": (\d+) frames", "".join(o.get("text", "") for o in fall.outputs)).group(1))
+    import av
+
+    with av.open(str(out / "fall.mp4")) as movie:
+        decoded = [f.to_ndarray(format="rgb24") for f in movie.decode(video=0)]
+    assert "<video" in html and frames == len(decoded) > 1 and decoded[0].shape == (128, 128, 3)
     assert (out / "run" / "best.pt").is_file()
 
     predictions = pd.read_csv(out / "run" / "predictions.csv")

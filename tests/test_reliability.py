@@ -37,6 +37,8 @@ CASES: dict[str, list[str]] = {
     "verify": ["{DATA}"],
     "shards": ["{DATA}", "--out", "{OUT}", "--quiet"],
     "export": ["{DATA}", "--format", "hf", "--out", "{OUT}"],
+    "trajectories": ["{DATA}", "--out", "{OUT}", "--quiet"],
+    "video": ["{DATA}", "--out", "{OUT}", "--quiet"],
     "train": ["--data", "{DATA}", "--out", "{OUT}", "--epochs", "1", "--quiet"],
     "predict": ["--model", "paper", "{PICTURE}"],
     **{

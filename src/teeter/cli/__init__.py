@@ -32,7 +32,9 @@ from teeter.cli import (
     simulate,
     study,
     train,
+    trajectories,
     verify,
+    video,
 )
 from teeter.cli.common import Choices as Choices
 from teeter.cli.common import Default as Default
@@ -56,6 +58,8 @@ COMMANDS: tuple[Any, ...] = (
     verify,
     shards,
     export,
+    trajectories,
+    video,
     train,
     predict,
     models,
@@ -77,6 +81,8 @@ cmd_sheet = sheet.run
 cmd_verify = verify.run
 cmd_shards = shards.run
 cmd_export = export.run
+cmd_trajectories = trajectories.run
+cmd_video = video.run
 cmd_train = train.run
 cmd_predict = predict.run
 cmd_models = models.run

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import functools
 
 from teeter.base.errors import TeeterError
@@ -141,6 +142,16 @@ def add_parser(sub: Subparsers) -> None:
         help="NonUni truncation delta (default %(default)s)",
     )
     add_engine_flags(g, gen("engine"), gen("early_exit"))
+    g.add_argument(
+        "--trajectories",
+        nargs="?",
+        type=float,
+        const=Default("data.trajectories", "DEFAULT_RATE"),
+        default=None,
+        metavar="HZ",
+        help="also store each block's pose over the labelling run, HZ samples a second (%(const)s "
+        "when HZ is left out; at most 100), in trajectories.parquet (docs/dataset.md#trajectories)",
+    )
     g.add_argument("--scheduler", default=None, help="Dask scheduler address tcp://HOST:PORT to run on")
     g.add_argument(
         "--scheduler-timeout",
@@ -183,6 +194,11 @@ def run(args: argparse.Namespace) -> int:
         **given(args, "per_group", "size", "seed", "nudges", "engine", "early_exit", "mask", "split"),
         **given(args, "depth"),
     )
+    if args.trajectories is not None:
+        rate = args.trajectories
+        config = dataclasses.replace(
+            config, trajectory_rate=rate.value() if isinstance(rate, Default) else rate
+        )
     executor = None
     if args.scheduler_timeout <= 0:
         raise UsageError(f"--scheduler-timeout must be > 0 seconds, got {args.scheduler_timeout:g}")

@@ -1,4 +1,5 @@
-"""``teeter show``: one dataset scene's picture, label, fall mask and final state as a PNG."""
+"""``teeter show``: one dataset scene's picture, label, fall mask and final state as a PNG, and with
+``--video`` its fall as an MP4."""
 
 from __future__ import annotations
 
@@ -18,6 +19,14 @@ def add_parser(sub: Subparsers) -> None:
     w.add_argument("data", help="dataset folder")
     w.add_argument("scene_id", help="a scene id of its index, like 4B-2D-Uni-000000")
     w.add_argument("--out", default=None, help="PNG to write (default SCENE_ID.png)")
+    w.add_argument(
+        "--video",
+        default=None,
+        metavar="MP4",
+        help="also write the scene's fall as an MP4 at the dataset's picture size, from its stored "
+        "trajectory or, where the dataset has none, simulated again as it was labelled "
+        "(docs/dataset.md#videos)",
+    )
     w.set_defaults(func=run)
 
 
@@ -26,9 +35,16 @@ def run(args: argparse.Namespace) -> int:
     from teeter.data.views import show_dataset_scene
 
     out = out_file(args.out or f"{args.scene_id}.png", "--out")
+    video = out_file(args.video, "--video") if args.video is not None else None
     try:
+        if video is not None:  # first: the video's checks are the ones a dataset can fail
+            from teeter.data.video import dataset_scene_video
+
+            dataset_scene_video(args.data, args.scene_id, video)
         written = show_dataset_scene(args.data, args.scene_id, out)
     except OSError as e:
-        raise cannot_write(e, out) from None
+        raise cannot_write(e, out if video is None or video.exists() else video) from None
     print(written)
+    if video is not None:
+        print(video)
     return 0

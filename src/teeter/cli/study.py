@@ -67,6 +67,15 @@ def add_parser(sub: Subparsers) -> None:
         help="after a rating of 1 or 2 also ask 'click the block you think will fall first' on the "
         "picture (off by default; needs a dataset index with first_exceeded)",
     )
+    sc.add_argument(
+        "--feedback",
+        choices=Choices("study.feedback", "FEEDBACK"),
+        metavar="WHAT",
+        default=cs("feedback"),
+        help="what a participant sees after each answer: none, or video (the tower's fall or "
+        "stillness, played once the answer is stored; made now from the dataset's trajectories, "
+        "needs an even --picture-size) (default %(default)s)",
+    )
     add_verify_flag(sc, cs("verify"))
     sc.add_argument("--base-url", default=None, help="the server's public address: print full links")
     sc.add_argument(
@@ -153,7 +162,9 @@ def run_create(args: argparse.Namespace) -> int:
         args.db,
         command=command,
         progress=not args.json,
-        **given(args, "subjects", "per_group", "seed", "picture_size", "ask_first_block", "verify"),
+        **given(
+            args, "subjects", "per_group", "seed", "picture_size", "ask_first_block", "verify", "feedback"
+        ),
     )
     with contextlib.closing(connect(args.db)) as con:
         meta = study_meta(con)
@@ -181,10 +192,11 @@ def run_create(args: argparse.Namespace) -> int:
 
 
 def _asks(meta: dict[str, Any]) -> str:
+    shows = " (shows each tower's video after its answer)" if meta.get("feedback") == "video" else ""
     if not meta.get("ask_first_block"):
-        return ""
+        return shows
     after = " or ".join(map(str, meta["first_block_ratings"]))
-    return f" (asks which block falls first after a rating of {after})"
+    return f" (asks which block falls first after a rating of {after}){shows}"
 
 
 def _base_url(text: str | None) -> str:

@@ -74,8 +74,11 @@ from teeter.data.ledger import (
     wanted,
 )
 from teeter.data.ledger import existing_groups as existing_groups
+from teeter.data.trajectories import save_part
+from teeter.data.trajectories import write_dataset as write_trajectories
 from teeter.data.workers import Inline, end_with
 from teeter.data.workers import ordered_results as ordered_results
+from teeter.physics.recorder import Trajectory, record
 from teeter.physics.simulation import (
     DEFAULT_ENGINE,
     ENGINES,
@@ -117,6 +120,7 @@ class SceneTask:
     early_exit: bool = False
     depth: bool = False
     views: tuple[float, ...] | None = None
+    trajectory_rate: float | None = None
 
 
 @dataclass
@@ -134,6 +138,7 @@ class SceneOutcome:
     views: list[dict[str, Any]] | None = None
     """Every view's camera and pictures (:func:`~teeter.data.depthviews.view_pictures`), with depth or
     views."""
+    trajectory: Trajectory | None = None
 
     @property
     def scene_id(self) -> str:
@@ -156,7 +161,13 @@ def make_scene(task: SceneTask) -> SceneOutcome:
         look = draw(task.randomize, look_rng(task.seed, group, task.index))
         scene = with_look(scene, look, task.camera, "cloth" if group.family == "cubes" else "wood")
     how = {"engine": task.engine, "early_exit": task.early_exit}
-    sim = simulate(scene, task.physics, label_only=not task.want_unstable, **how)
+    traj = None
+    if task.trajectory_rate is None:
+        sim = simulate(scene, task.physics, label_only=not task.want_unstable, **how)
+    else:
+        sim, traj = record(
+            scene, task.physics, task.trajectory_rate, label_only=not task.want_unstable, **how
+        )
     if not (task.want_stable if sim.stable else task.want_unstable):
         return SceneOutcome(task.group, task.index, scene, sim, b"", None, time.perf_counter() - t0)
     if task.nudges:
@@ -175,6 +186,7 @@ def make_scene(task: SceneTask) -> SceneOutcome:
         time.perf_counter() - t0,
         pic.fall_mask_png(sim.moved) if task.mask else None,
         views,
+        traj,
     )
 
 
@@ -245,6 +257,8 @@ def generate(
         raise DatasetError("`staging` is only for an `out` URL; a local `out` keeps its own ledgers")
     check_config(config)
     check_seed(config.seed, allow_reserved_seed)
+    if config.trajectory_rate is not None and is_url(out):
+        raise DatasetError("trajectories are written to a local dataset folder; copy it up afterwards")
     local = (Path(staging) if staging else staging_folder(str(out))) if is_url(out) else Path(out)
     remote = Remote(str(out)) if is_url(out) else None
     config = with_recorded(config, reader(local), *([remote.read] if remote is not None else []))
@@ -295,6 +309,8 @@ def generate(
             own_pool.shutdown(cancel_futures=True)
     if full.groups != config.groups or not command:
         command = command_for(full, out)  # the command that makes all the groups at once
+    if full.trajectory_rate is not None:
+        write_trajectories(local, full)
     index = write_index(
         local,
         full,
@@ -340,6 +356,7 @@ def _generate_group(
             early_exit=config.early_exit,
             depth=config.depth,
             views=config.views,
+            trajectory_rate=config.trajectory_rate,
         )
 
     tasks = (task(k) for k in _count(len(rows)))
@@ -358,6 +375,8 @@ def _generate_group(
                 if outcome.views is not None:
                     own = {kind: (paths.get(kind), made[kind]) for kind in ("image", "mask")}
                     views = write_pictures(outcome.views, group, outcome.scene_id, own, put)
+                if outcome.trajectory is not None:
+                    save_part(out, outcome.scene_id, group, outcome.trajectory)
                 accepted += 1
                 if outcome.sim.stable:
                     need_s -= 1

@@ -20,6 +20,7 @@ import numpy as np
 
 from teeter.data.datafolder import DatasetError
 from teeter.data.depthviews import check_views, even_turns
+from teeter.physics.recorder import check_rate
 from teeter.physics.simulation import (
     CHECK_EVERY,
     DEFAULT_ENGINE,
@@ -89,6 +90,9 @@ class GenerateConfig:
     """Draw each scene through several cameras: the turns about the tower (degrees), the first 0,
     the dataset's own camera; None: one picture, no views table. Either this or ``depth`` adds
     views.parquet, the camera and pictures of every view."""
+    trajectory_rate: float | None = None
+    """Store each block's pose over the labelling run at this many samples per second in
+    trajectories.parquet (:mod:`teeter.data.trajectories`); None: no trajectories."""
 
     def __post_init__(self) -> None:
         if self.sampler is None:
@@ -262,6 +266,8 @@ def check_config(config: GenerateConfig) -> None:
     check_tower(config.tower)
     check_physics(config.physics)
     check_engine(config.engine, config.physics)
+    if config.trajectory_rate is not None:
+        check_rate(config.trajectory_rate, config.physics)
 
 
 RECORDED_DEFAULTS = {"mask": (True, False), "split": ("pairs", "legacy")}
@@ -350,6 +356,8 @@ def command_for(config: GenerateConfig, out: str | Path) -> str:
         parts += ["--engine", config.engine]
     if config.early_exit:
         parts.append("--early-exit")
+    if config.trajectory_rate is not None:
+        parts += ["--trajectories", f"{config.trajectory_rate:g}"]
     if not config.mask:
         parts.append("--no-mask")
     if config.nudges != 1:

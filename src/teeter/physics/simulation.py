@@ -18,7 +18,7 @@ re-exports the parameters and the world interface from :mod:`teeter.physics.prot
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
@@ -45,6 +45,10 @@ from teeter.physics.protocol import World as World
 from teeter.physics.protocol import row_norms as row_norms
 from teeter.physics.statics import analytic_judge
 from teeter.scene.tower import Scene, boxes_overlap
+
+Observer = Callable[[int, World], None]
+"""Called with (check number, world) after each check of :func:`run_world`, the world's state then
+readable (:mod:`teeter.data.trajectories` records poses with one)."""
 
 
 class SimulationError(TeeterError, ValueError):
@@ -168,6 +172,7 @@ def simulate(
     engine: str = DEFAULT_ENGINE,
     label_only: bool = False,
     early_exit: bool = False,
+    observer: Observer | None = None,
 ) -> SimResult:
     """Simulate ``scene`` in its own world of ``engine`` and return its stability record.
 
@@ -178,7 +183,8 @@ def simulate(
     ``params.stable_window`` (the validated stable rule, docs/physics.md#the-early-exit); the record
     then holds the state at the time it stopped (``simulated_time``). The ``mujoco`` engine hands
     a tower within :attr:`MujocoSettings.referee` of the analytic edge to Bullet
-    (:func:`refereed`); :func:`open_world` and :func:`run_world` step MuJoCo itself.
+    (:func:`refereed`); :func:`open_world` and :func:`run_world` step MuJoCo itself. ``observer``
+    sees every check to the end of the duration, the early-stopped run's too (:func:`run_world`).
     """
     referee = ENGINES[engine].referee if engine in ENGINES else None
     if referee is not None and refereed(scene):
@@ -186,7 +192,8 @@ def simulate(
         engine = referee
     world = open_world(engine, scene, params)
     try:
-        return run_world(world, scene, params, engine=engine, label_only=label_only, early_exit=early_exit)
+        how = {"label_only": label_only, "early_exit": early_exit, "observer": observer}
+        return run_world(world, scene, params, engine=engine, **how)
     finally:
         world.close()
 
@@ -213,9 +220,12 @@ def run_world(
     engine: str = DEFAULT_ENGINE,
     label_only: bool = False,
     early_exit: bool = False,
+    observer: Observer | None = None,
 ) -> SimResult:
     """Step ``world`` (``scene`` built by :func:`open_world` or an engine's own class) to the
-    record; ``label_only`` and ``early_exit`` as in :func:`simulate`."""
+    record; ``label_only`` and ``early_exit`` as in :func:`simulate`. ``observer`` is called after
+    every check; a run that stops early is then stepped on to the end for it alone, the record
+    still the state when it stopped, so the label and record are those of a run without it."""
     label_only = label_only or early_exit
     dt = 1.0 / params.hz
     p0 = np.array([b.position for b in scene.blocks], dtype=float)
@@ -230,6 +240,8 @@ def run_world(
     for chunk in range(1, n_chunks + 1):
         world.advance()
         pos = world.positions()
+        if observer is not None:
+            observer(chunk, world)
         disp = row_norms(pos - p0)
         over = disp > params.tau
         if over.any():
@@ -253,7 +265,7 @@ def run_world(
         )
     disp = row_norms(pos - p0)
     moved = [k for k, f in enumerate(first) if f is not None]
-    return SimResult(
+    result = SimResult(
         stable=not moved,
         max_displacement=float(disp.max()),
         moved=moved,
@@ -265,6 +277,11 @@ def run_world(
         final_positions=pos.tolist(),
         final_orientations=orn.tolist(),
     )
+    if observer is not None:
+        for rest in range(chunk + 1, n_chunks + 1):
+            world.advance()
+            observer(rest, world)
+    return result
 
 
 def nudged(scene: Scene, rng: np.random.Generator, amount: float = 0.001) -> Scene:

@@ -14,10 +14,12 @@ from teeter.study.answers import Click, image_path, progress, record_answer, stu
 from teeter.study.create import subjects_of
 from teeter.study.database import connect, study_meta
 from teeter.study.errors import AnswerRejected, StudyError
+from teeter.study.feedback import answered, video_file
 from teeter.study.ratings import RATINGS
 
 CSP = (
-    "default-src 'none'; img-src 'self'; style-src 'self'; script-src 'self'; form-action 'self'; "
+    "default-src 'none'; img-src 'self'; media-src 'self'; style-src 'self'; script-src 'self'; "
+    "form-action 'self'; "
     "frame-ancestors 'none'"
 )
 
@@ -55,10 +57,16 @@ def create_app(db: str | Path, data: str | Path | None = None, *, max_body: int 
             f"picture folder {pictures.root} not found; keep it beside the study file "
             "(or, for a study without one, pass the moved dataset as `data=DIR`)"
         )
+    videos = meta.get("feedback") == "video"
     missing = pictures.missing()
+    if videos:
+        missing += [
+            video_file(s) for s in sorted(pictures.files) if not (pictures.root / video_file(s)).is_file()
+        ]
+    what = "pictures and videos" if videos else "pictures"
     if missing:
         raise StudyError(
-            f"{len(missing)} of the study's {len(pictures.files)} pictures are missing from "
+            f"{len(missing)} of the study's {len(pictures.files) * (1 + videos)} {what} are missing from "
             f"{pictures.root} (first: {missing[0]}); restore them before serving"
         )
     app = Flask(__name__, static_folder="static", static_url_path="/static")
@@ -154,7 +162,38 @@ def create_app(db: str | Path, data: str | Path | None = None, *, max_body: int 
             record_answer(
                 con, token, form.get("scene_id"), form.get("rating"), form.get("response_ms"), pictures, click
             )
+        if videos:  # the answer is stored (committed) by now: only then is its video reachable
+            return redirect(f"/s/{token}/feedback/{form.get('scene_id')}", 303)
         return redirect(f"/s/{token}/rate", 303)
+
+    def answered_scene(con: sqlite3.Connection, token: str, scene_id: str) -> Any:
+        if not videos:
+            abort(404)
+        row = answered(con, progress(con, token).subject_id, scene_id)
+        if row is None:
+            raise AnswerRejected(404, "there is no video of this scene for you yet; answer it first")
+        return row
+
+    @app.get("/s/<token>/feedback/<scene_id>")
+    def feedback(token: str, scene_id: str) -> Any:
+        with db_con() as con:
+            row = answered_scene(con, token, scene_id)
+            p = progress(con, token)
+        return page(
+            "feedback",
+            total=p.total,
+            answered=p.answered,
+            video_url=f"/s/{token}/video/{scene_id}",
+            next_url=f"/s/{token}/rate",
+            fell=not row["stable"],
+        )
+
+    @app.get("/s/<token>/video/<scene_id>")
+    def video(token: str, scene_id: str) -> Any:
+        with db_con() as con:
+            answered_scene(con, token, scene_id)
+        path = pictures.root / video_file(scene_id)
+        return send_file(path, mimetype="video/mp4", max_age=0, etag=False, conditional=True)
 
     @app.get("/s/<token>/image/<scene_id>")
     def image(token: str, scene_id: str) -> Any:

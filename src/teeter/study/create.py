@@ -23,6 +23,7 @@ from teeter.base.files import atomic_path, process_alive
 from teeter.scene.tower import GROUP_NAMES
 from teeter.study.database import _MODEL_SCHEMA, _SCHEMA, _now, command_line, connect
 from teeter.study.errors import StudyError
+from teeter.study.feedback import check_feedback, write_videos
 from teeter.study.ratings import FIRST_BLOCK_RATINGS
 
 
@@ -105,6 +106,7 @@ def create_study(
     progress: bool = False,
     command: str | None = None,
     verify: str = "fast",
+    feedback: str = "none",
 ) -> list[Subject]:
     """Write a new study file ``db`` for ``data``'s test split and return its subjects.
 
@@ -119,7 +121,10 @@ def create_study(
     the top block (the baseline). The scene orders follow from the seed; the tokens come from
     :mod:`secrets` and cannot be guessed (nor reproduced). The dataset is checked against its
     checksums first (``verify`` "fast" or "full", :func:`teeter.data.verify.require_verified`), so a
-    missing or changed picture is named before anything is made. Nothing is written before every
+    missing or changed picture is named before anything is made. ``feedback="video"`` shows each
+    scene's fall (or stillness) after its answer is stored (:mod:`teeter.study.feedback`): the
+    videos are made now, at ``picture_size`` (even), from the dataset's trajectories or its
+    labelling runs simulated again. Nothing is written before every
     check has passed, the pictures are made in a hidden folder and the study file under a temporary
     name, both moved into place at the end, and a failed create leaves neither behind; one killed
     part-way (``kill -9``) leaves them for its rerun to remove (:func:`_clear_interrupted`). An
@@ -142,6 +147,7 @@ def create_study(
         )
     if not 16 <= picture_size <= 2048:
         raise StudyError(f"`picture_size` must be 16 to 2048 px, got {picture_size}")
+    check_feedback(feedback, picture_size)
     root = Path(data).resolve()
     require_verified(root, full=verify)
     index = load_index(root)
@@ -176,6 +182,7 @@ def create_study(
         "camera": params.get("camera"),
         "ask_first_block": bool(ask_first_block),
         "first_block_ratings": list(FIRST_BLOCK_RATINGS) if ask_first_block else [],
+        "feedback": feedback,
         "command": command or command_line(),
         "python": sys.version.split()[0],
     }
@@ -192,6 +199,8 @@ def create_study(
             progress,
             masks=ask_first_block,
         )
+        if feedback == "video":
+            write_videos(root, rows, partial, picture_size, render_kw["camera"], progress)
         _write_db(db, meta, rows, tokens, orders, masks, before_rename=lambda: partial.rename(pictures))
         (pictures / INCOMPLETE).unlink()
     except BaseException as e:
