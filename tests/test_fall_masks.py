@@ -12,7 +12,7 @@ from PIL import Image
 from teeter.base.files import checksum
 from teeter.cli import main
 from teeter.data.dataset import GenerateConfig, generate, load_index
-from teeter.judge.scoring import MaskScene, block_means, fall_mask, iou, mask_scores, top_blocks
+from teeter.judge.scoring import MaskScene, block_means, iou, mask_scores, top_blocks
 from teeter.learn.feeds import load_fall_masks
 from teeter.learn.models import TARGETS, ModelError, build_model
 from teeter.learn.training import TrainConfig, TrainError, load_model, refuse_other_run, train_and_evaluate
@@ -82,10 +82,11 @@ def test_fall_masks_from_stored_fall_masks_or_block_masks_agree(masked: Path, tm
     assert np.array_equal(drawn, stored) and drawn.any()
 
 
-def test_fall_mask_by_hand() -> None:
+def test_a_scenes_fall_mask_by_hand() -> None:
     ids = np.array([[0, 1, 1], [2, 2, 0], [3, 0, 3]])  # blocks 0, 1, 2
-    assert fall_mask(ids, [1, 2]).tolist() == [[0, 0, 0], [1, 1, 0], [1, 0, 1]]
-    assert not fall_mask(ids, []).any()
+    scene = MaskScene(np.zeros(ids.shape), ids, (1, 2), (float("nan"), 0.1, 0.2), (0.1, 0.3, 0.5))
+    assert scene.falling().tolist() == [[0, 0, 0], [1, 1, 0], [1, 0, 1]]
+    assert scene.falling([0]).tolist() == [[0, 1, 1], [0, 0, 0], [0, 0, 0]] and not scene.falling([]).any()
 
 
 def test_fall_mask_target_needs_block_masks(tmp_path: Path, capsys) -> None:

@@ -384,14 +384,6 @@ TOP_TOLERANCE = 1e-3
 """Blocks whose centres lie within this many metres of the highest centre count as "the top block"."""
 
 
-def fall_mask(block_mask: Any, moved: Sequence[int]) -> np.ndarray:
-    """The fall mask of a scene as bool: its block-id mask (0 = no block, k + 1 = block k)
-    restricted to the blocks in ``moved`` (:func:`teeter.rendering.renderer.fall_mask`)."""
-    from teeter.rendering.renderer import fall_mask as drawn
-
-    return drawn(np.asarray(block_mask), list(moved)) > 0
-
-
 def top_blocks(heights: Sequence[float], tolerance: float = TOP_TOLERANCE) -> list[int]:
     """The highest block(s) by centre height: the "top block falls" baseline's answer."""
     z = np.asarray(heights, dtype=float)
@@ -429,6 +421,13 @@ class MaskScene:
     heights: tuple[float, ...]
     critical: tuple[int, ...] | None = None
 
+    def falling(self, blocks: Sequence[int] | None = None) -> np.ndarray:
+        """The pixels of ``blocks`` (None: the blocks that moved) as bool: the scene's fall mask,
+        :func:`teeter.rendering.renderer.fall_mask` of its block-id mask."""
+        from teeter.rendering.renderer import fall_mask
+
+        return fall_mask(np.asarray(self.block_mask), list(self.moved if blocks is None else blocks)) > 0
+
 
 def _mean_ci(values: Sequence[float]) -> dict[str, Any]:
     v = np.asarray(values, dtype=float)
@@ -454,7 +453,7 @@ def _judge_scores(
     ious, block_right, block_n, picks, truths = [], 0, 0, [], []
     for s in scenes:
         pred_mask, falls, first = answer(s)
-        ious.append(iou(pred_mask, fall_mask(s.block_mask, s.moved)))
+        ious.append(iou(pred_mask, s.falling()))
         seen = np.flatnonzero(np.bincount(s.block_mask.ravel(), minlength=len(s.heights) + 1)[1:] > 0)
         moved = set(s.moved)
         block_right += sum((int(k) in falls) == (int(k) in moved) for k in seen)
@@ -491,7 +490,7 @@ def picture_row(block_mask: Any, block: int) -> float:
 def _blocks_answer(s: MaskScene, blocks: Sequence[int]) -> tuple[np.ndarray, set[int], int | None]:
     """A judge that says ``blocks`` fall, the highest of them first."""
     first = max(blocks, key=lambda k: (s.heights[k], -k)) if blocks else None
-    return fall_mask(s.block_mask, blocks), set(blocks), first
+    return s.falling(blocks), set(blocks), first
 
 
 def mask_scores(scenes: Sequence[MaskScene], threshold: float = THRESHOLD) -> dict[str, Any]:

@@ -144,7 +144,7 @@ def evaluate_masks(
     baselines, and the gallery). A dataset without block masks (or tar shards) gets a note instead."""
     from teeter.base import report
     from teeter.judge.fall_mask_report import mask_blocks, plot_fall_masks
-    from teeter.judge.scoring import MaskScene, fall_mask, mask_scores
+    from teeter.judge.scoring import MaskScene, mask_scores
     from teeter.learn.feeds import read_block_mask
     from teeter.physics.statics import BaselineError, analytic_judge
     from teeter.scene.tower import scene_from_dict
@@ -182,7 +182,7 @@ def evaluate_masks(
         shown = sorted({round(k * (len(scenes) - 1) / max(1, GALLERY - 1)) for k in range(GALLERY)})
         figure = plot_fall_masks(
             [images[k].permute(1, 2, 0).numpy() for k in shown],
-            [fall_mask(scenes[k].block_mask, scenes[k].moved) for k in shown],
+            [scenes[k].falling() for k in shown],
             [scenes[k].prob for k in shown],
             [f"{rows['scene_id'][k]}" for k in shown],
             run / "fall-masks.png",
