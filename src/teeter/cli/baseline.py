@@ -34,7 +34,7 @@ def add_parser(sub: Subparsers) -> None:
         "the statics of the exact geometry, nothing simulated (docs/baselines.md)",
     )
     bl.add_argument("--data", required=True, help="dataset folder")
-    ble = functools.partial(Default, "baselines", "evaluate")
+    ble = functools.partial(Default, "judge.baselines", "evaluate")
     bl.add_argument(
         "--split",
         choices=Choices("judge.baselines", "SPLITS"),

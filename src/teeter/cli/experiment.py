@@ -1,5 +1,5 @@
-"""``teeter experiment``: the paper's experiments (intra, cross, general, pilot, all), or a trained
-model scored on real photos (real)."""
+"""``teeter experiment``: the paper's experiments (intra, cross, general, pilot, all), a trained
+model scored on real photos (real), or the ceiling ladder (ceiling, :mod:`teeter.cli.ceiling`)."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ import functools
 from pathlib import Path
 from typing import Any
 
+from teeter.cli import ceiling
 from teeter.cli.common import (
     Default,
     Parser,
@@ -63,7 +64,7 @@ def add_parser(sub: Subparsers) -> None:
         "optionally humans.csv and vlms.csv) and write OUT/results.json, report.md and report.html "
         "(docs/real.md).",
     )
-    rl = functools.partial(Default, "real", "evaluate_photos")
+    rl = functools.partial(Default, "experiments.real", "evaluate_photos")
     er.add_argument(
         "--model",
         required=True,
@@ -85,6 +86,7 @@ def add_parser(sub: Subparsers) -> None:
     )
     er.add_argument("--device", default=rl("device"), help=DEVICE_HELP)
     er.set_defaults(func=run_real)
+    ceiling.add_parser(es)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -55,7 +55,7 @@ def add_parser(sub: Subparsers) -> None:
         "(size, colour, light, backdrop, camera, blur, noise, jpeg, crop; docs/real.md) "
         "(default: all for cubes, none for the paper's groups)",
     )
-    gen = functools.partial(Default, "dataset", "GenerateConfig")
+    gen = functools.partial(Default, "data.dataset", "GenerateConfig")
     g.add_argument(
         "--per-group",
         type=positive("--per-group"),
@@ -128,7 +128,7 @@ def add_parser(sub: Subparsers) -> None:
         default=gen("nudges"),
         help="~1 mm nudge re-simulations per scene to flag fragile labels (default %(default)s; 0: off)",
     )
-    tower = functools.partial(Default, "samplers", "PaperParams")
+    tower = functools.partial(Default, "scene.samplers", "PaperParams")
     g.add_argument(
         "--size-sigma",
         type=float,

@@ -24,7 +24,7 @@ def add_parser(sub: Subparsers) -> None:
         "(Schulze Buschoff et al. 2025) from the pinned commit of github.com/lsbuschoff/multimodal, check "
         "every file's SHA-256, and write OUT for teeter experiment real --photos OUT (docs/real.md).",
     )
-    pff = functools.partial(Default, "photos", "fetch_photos")
+    pff = functools.partial(Default, "experiments.photos", "fetch_photos")
     pf.add_argument("--out", required=True, help="the photo folder to make (new or empty)")
     pf.add_argument(
         "--url",

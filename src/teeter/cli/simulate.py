@@ -22,7 +22,7 @@ def add_parser(sub: Subparsers) -> None:
     s.add_argument("scene", help="scene JSON file")
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.add_argument("--label-only", action="store_true", help="stop as soon as a block is beyond tau")
-    sim = functools.partial(Default, "physics", "simulate")
+    sim = functools.partial(Default, "physics.simulation", "simulate")
     add_engine_flags(s, sim("engine"), sim("early_exit"))
     s.add_argument("--noise", type=float, default=None, help="also judge as the IPE: noise sigma (m)")
     s.add_argument("--samples", type=positive("--samples"), default=None, help="IPE samples K (default 9)")

@@ -24,7 +24,7 @@ def add_parser(sub: Subparsers) -> None:
     t.add_argument("--out", required=True, help="run folder (config, metrics, checkpoints, predictions)")
     t.add_argument("--train-groups", default=None, help="'all' or comma-separated groups (default: all)")
     t.add_argument("--test-groups", default=None, help="groups to evaluate on (default: the training groups)")
-    tc = functools.partial(Default, "trainconfig", "TrainConfig")
+    tc = functools.partial(Default, "learn.trainconfig", "TrainConfig")
     add_training_flags(t, tc)
     t.add_argument("--lr", type=float, default=tc("lr"), help="peak learning rate (default: per model)")
     t.add_argument(
