@@ -241,7 +241,7 @@ def _with_labels(index: Any) -> Any:
     puts them; an index that has them is returned as it is."""
     import pyarrow as pa
 
-    from teeter.data.dataset import index_schema, statics_columns
+    from teeter.data.index import index_schema, statics_columns
     from teeter.physics.simulation import first_moved
 
     schema = index_schema(GenerateConfig(mask=True))

@@ -1,6 +1,6 @@
 """Psychometric curves: a judge's p_fall against the tower's signed analytic margin (mm).
 
-The margin (``margin`` in the dataset index, :func:`teeter.data.dataset.statics_columns`) says how far
+The margin (``margin`` in the dataset index, :func:`teeter.data.index.statics_columns`) says how far
 the worst sub-stack's centre of mass lies inside (positive) or outside (negative) its support. A
 judge that learnt statics answers "falls" below 0 and "stands" above, steeply near 0; one that
 learnt shortcuts (height, block count) gives a flat or shifted curve. Each curve bins the towers
