@@ -46,7 +46,7 @@ CASES: dict[str, list[str]] = {
         for which in ("intra", "cross", "general", "pilot", "all")
     },
     "experiment real": ["--model", "paper", "--photos", "{PHOTOS}", "--out", "{OUT}"],
-    "experiment ceiling": ["--data", "{DATA}", "--out", "{OUT}", "--epochs", "1"],
+    "experiment ceiling": ["--data", "{DATA}", "--out", "{OUT}", "--epochs", "1", "--quiet"],
     "reproduce": ["--out", "{OUT}", "--quiet"],
     "score": ["--predictions", "{PREDICTIONS}", "--data", "{DATA}", "--out", "{OUT}", "--quiet"],
     "study create": ["--data", "{DATA}", "--db", "{OUT}", "--picture-size", "32", "--per-group", "2"],

@@ -67,6 +67,7 @@ def add_parser(es: Subparsers) -> None:
         "--seed", type=int, default=geo("seed"), help="geometry learner seed (default %(default)s)"
     )
     c.add_argument("--device", default=cfg("device"), help="where picture models run (default %(default)s)")
+    c.add_argument("--quiet", action="store_true", help="no progress bar")
     c.set_defaults(func=run)
 
 
@@ -83,6 +84,7 @@ def run(args: argparse.Namespace) -> int:
         out=args.out,
         geometry=GeometryConfig(**given(args, "epochs", "seed")),
         command=command_line(args),
+        progress=not args.quiet,
         **given(args, "sizes", "device"),
         **({"picture_models": tuple(args.picture_models)} if args.picture_models else {}),
     )

@@ -70,6 +70,8 @@ class CeilingConfig:
     device: str = "cpu"
     """Where the picture models run (the geometry learner always trains on the CPU)."""
     command: str | None = None
+    progress: bool = True
+    """A progress bar over the geometry learner's epochs."""
 
 
 def _scored(frame: pd.DataFrame, p_fall: np.ndarray) -> dict[str, Any]:
@@ -164,7 +166,7 @@ def run_ceiling(config: CeilingConfig) -> dict[str, Any]:
     from teeter.learn.geometry_net import predict_geometry, train_geometry
 
     set_cpu_threads(None)
-    run, geo_s = _timed(lambda: train_geometry(train, config.geometry))
+    run, geo_s = _timed(lambda: train_geometry(train, config.geometry, progress=config.progress))
     geometry = predict_geometry(run.net, test)
 
     rungs: dict[str, dict[str, Any]] = {
@@ -217,7 +219,8 @@ def run_ceiling(config: CeilingConfig) -> dict[str, Any]:
         "ladder": ladder,
         "seconds": {"visibility": round(vis_s, 1), "geometry": round(geo_s, 1)},
     }
-    made = MadeBy.now(config.command, {**asdict(config), "sizes": list(sizes)}, "torch", "numpy")
+    asked = {k: v for k, v in asdict(config).items() if k != "progress"}  # the bar decides nothing
+    made = MadeBy.now(config.command, {**asked, "sizes": list(sizes)}, "torch", "numpy")
     result = made.stamp(result)
     _write(config, result, test, rungs, vis, made)
     return result

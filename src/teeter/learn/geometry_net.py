@@ -167,9 +167,14 @@ def _loss_and_accuracy(net: GeometryNet, x: torch.Tensor, y: torch.Tensor) -> tu
         return loss, ((logits >= 0) == (y > 0.5)).float().mean().item()
 
 
-def train_geometry(train_rows: pd.DataFrame, config: GeometryConfig = GeometryConfig()) -> GeometryRun:
+def train_geometry(
+    train_rows: pd.DataFrame, config: GeometryConfig = GeometryConfig(), *, progress: bool = False
+) -> GeometryRun:
     """Train the geometry learner on the rows of a dataset's training split (``scene``,
-    ``stable``, ``group``), choosing the epoch on the validation share carved from them."""
+    ``stable``, ``group``), choosing the epoch on the validation share carved from them; a
+    progress bar over the epochs with ``progress``."""
+    from tqdm.auto import tqdm
+
     config.check()
     if train_rows.empty:
         raise TrainError("geometry learner: no training towers")
@@ -199,7 +204,8 @@ def train_geometry(train_rows: pd.DataFrame, config: GeometryConfig = GeometryCo
         }
     ]
     t0 = time.perf_counter()
-    for epoch in range(1, config.epochs + 1):
+    bar = tqdm(range(1, config.epochs + 1), desc="geometry learner", unit="epoch", disable=not progress)
+    for epoch in bar:
         net.train()
         order = torch.randperm(len(fit), generator=gen)
         losses = []
@@ -226,6 +232,7 @@ def train_geometry(train_rows: pd.DataFrame, config: GeometryConfig = GeometryCo
         )
         if best is None or val_loss < best[0]:
             best = (val_loss, epoch, {k: v.clone() for k, v in net.state_dict().items()})
+        bar.set_postfix(val_loss=f"{val_loss:.3f}", best_epoch=best[1])
     assert best is not None
     net.load_state_dict(best[2])
     net.eval()
