@@ -7,6 +7,7 @@ another size (:class:`SizeWarning`), scenes the model trained on and towers outs
 
 from __future__ import annotations
 
+import json
 import pickle
 import warnings
 from collections.abc import Iterator, Sequence
@@ -64,8 +65,8 @@ class TrainedModel:
     ``net, info = load_model(...)`` still unpacks it as the (network, record) pair it once was.
     """
 
-    net: StabilityNet
-    """The network, in eval mode on :attr:`device`."""
+    net: StabilityNet | EnsembleNet
+    """The network (or an ensemble's members as one), in eval mode on :attr:`device`."""
     info: dict[str, Any]
     """The checkpoint's record: ``model_info``, ``size``, ``epoch``, ``path`` and, for a shipped
     model, ``card`` (its ``checkpoints.json`` entry: accuracy beside the constant predictor, the
@@ -102,12 +103,87 @@ class TrainedModel:
         return np.array([r["p_fall"] for r in rows], dtype=np.float64)
 
 
+ENSEMBLE = "ensemble.json"
+"""An ensemble folder's listing: ``{"members": [...]}``, each a .pt file or run folder, relative
+to the folder (or absolute)."""
+
+
+class EnsembleNet(nn.Module):
+    """Several trained networks as one: the mean of the members' p_fall, returned as its logit so
+    that every caller's sigmoid gives that mean back. Gives no fall masks."""
+
+    has_masks = False
+
+    def __init__(self, members: Sequence[nn.Module]) -> None:
+        super().__init__()
+        self.members = nn.ModuleList(members)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        p = torch.stack([torch.sigmoid(m(x).float()) for m in self.members]).mean(0)
+        return torch.logit(p, eps=1e-7)
+
+
+def write_ensemble(folder: str | Path, members: Sequence[str | Path]) -> Path:
+    """Make ``folder`` an ensemble of ``members`` (run folders or .pt files, two or more, stored
+    relative to the folder where they lie inside it): ``--model folder`` then answers with the
+    members' mean p_fall. Each member is loaded first, so a bad one writes nothing."""
+    from teeter.base.json_files import write_json
+
+    folder = Path(folder)
+    if len(members) < 2:
+        raise TrainError(f"an ensemble needs two or more members, got {len(members)}")
+    for m in members:
+        load_model(m)
+    folder.mkdir(parents=True, exist_ok=True)
+    home = folder.resolve()
+    listed = [str(_relative(Path(m).resolve(), home)) for m in members]
+    write_json(folder / ENSEMBLE, {"members": listed})
+    return folder / ENSEMBLE
+
+
+def _relative(path: Path, home: Path) -> Path:
+    return path.relative_to(home) if path.is_relative_to(home) else path
+
+
+def _ensemble_members(listing: Path) -> list[Path]:
+    """The members an ensemble.json lists, as paths; TrainError when it lists none or is not one."""
+    try:
+        members = json.loads(listing.read_text())["members"]
+        if not isinstance(members, list) or len(members) < 2 or not all(isinstance(m, str) for m in members):
+            raise ValueError("members")
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise TrainError(
+            f"{listing} is not an ensemble listing ({type(e).__name__}); it holds "
+            '{"members": [RUN_OR_PT, ...]}, two or more'
+        ) from None
+    return [listing.parent / m for m in members]
+
+
+def _load_ensemble(folder: Path, spec: str, device: str | torch.device) -> TrainedModel:
+    loaded = [load_model(m, device) for m in _ensemble_members(folder / ENSEMBLE)]
+    sizes = {m.size for m in loaded}
+    if len(sizes) > 1:
+        raise TrainError(f"the members of the ensemble {folder} take different sizes ({sorted(sizes)} px)")
+    net = EnsembleNet([m.net for m in loaded]).eval()
+    meta = {
+        "model_info": {"model": "ensemble", "members": [m.info["model_info"] for m in loaded]},
+        "size": loaded[0].size,
+        "epoch": [m.info["epoch"] for m in loaded],
+        "path": str(folder / ENSEMBLE),
+        "members": [m.info["path"] for m in loaded],
+    }
+    return TrainedModel(net, meta, loaded[0].size, spec, torch.device(device))
+
+
 def load_model(path: str | Path, device: str | torch.device = "cpu") -> TrainedModel:
-    """A trained model and its record from a run folder (its best.pt), a checkpoint file, or the
-    name of a shipped checkpoint (``teeter models``; :func:`teeter.learn.checkpoints.resolve_model`)."""
+    """A trained model and its record from a run folder (its best.pt), a checkpoint file, the
+    name of a shipped checkpoint (``teeter models``; :func:`teeter.learn.checkpoints.resolve_model`),
+    or an ensemble folder (its :data:`ENSEMBLE` listing; :func:`write_ensemble`)."""
     from teeter.learn.checkpoints import shipped
 
     p = resolve_model(path)
+    if p.is_dir() and (p / ENSEMBLE).is_file():
+        return _load_ensemble(p, str(path), device)
     if p.is_dir():
         p = p / "best.pt"
     if not p.exists():
