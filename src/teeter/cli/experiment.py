@@ -12,6 +12,7 @@ from teeter.cli.common import (
     Default,
     Parser,
     Subparsers,
+    UsageError,
     command_line,
     given,
     out_folder,
@@ -64,11 +65,14 @@ def add_parser(sub: Subparsers) -> None:
         "(docs/real.md).",
     )
     rl = functools.partial(Default, "real", "evaluate_photos")
+    cv = functools.partial(Default, "experiments.photo_folds", "cross_validate")
     er.add_argument(
         "--model",
         required=True,
-        help="a shipped model's name (teeter models lists them, e.g. paper), a run folder or a .pt file, "
-        "as teeter predict takes it",
+        action="append",
+        help="a shipped model's name (teeter models lists them, e.g. paper), a run folder, a .pt file or "
+        "an ensemble folder, as teeter predict takes it; give several (--model A --model B, or A,B) to "
+        "have one picked on the other folds of --folds",
     )
     er.add_argument(
         "--photos",
@@ -82,6 +86,24 @@ def add_parser(sub: Subparsers) -> None:
         type=int,
         default=rl("gallery"),
         help="most photos in each gallery, wrong and right (default %(default)s)",
+    )
+    er.add_argument(
+        "--folds",
+        type=int,
+        default=cv("folds"),
+        help="K: besides the plain score, score out of fold every choice made on photos (the threshold "
+        "on p_fall, which --model) over K folds stratified by label, and write OUT/results.json of "
+        "them, each model's own report in OUT/models/ (default %(default)s where several --model are "
+        "given; else none)",
+    )
+    er.add_argument(
+        "--fold-seed", type=int, default=cv("seed"), help="seed of the folds (default %(default)s)"
+    )
+    er.add_argument(
+        "--finetune",
+        action="store_true",
+        help="also fine-tune the model on the photos of all folds but one and score the one left out, "
+        "for every fold, into OUT/finetune/ (a few-shot model, reported out of fold only)",
     )
     er.add_argument("--device", default=rl("device"), help=DEVICE_HELP)
     er.set_defaults(func=run_real)
@@ -115,8 +137,11 @@ def run_real(args: argparse.Namespace) -> int:
     from teeter.experiments.real import evaluate_photos
 
     out_folder(args.out)
+    models = [m for arg in args.model for m in arg.split(",") if m]
+    if len(models) > 1 or not isinstance(args.folds, Default) or args.finetune:
+        return _run_folds(args, models)
     res = evaluate_photos(
-        args.model, args.photos, args.out, **given(args, "gallery", "device"), command=command_line(args)
+        models[0], args.photos, args.out, **given(args, "gallery", "device"), command=command_line(args)
     )
     lo, hi = res["ci95"]
     print(
@@ -126,6 +151,53 @@ def run_real(args: argparse.Namespace) -> int:
     for name, j in res["judges"].items():
         if name != "model":
             print(f"  {name}: {100 * j['accuracy']:.1f}%")
+    for name in ("report.md", "report.html", "results.json"):
+        print(Path(args.out) / name)
+    return 0
+
+
+def _run_folds(args: argparse.Namespace, models: list[str]) -> int:
+    """Score the models plainly and out of fold (and fine-tuned out of fold) and print each score."""
+    from teeter.experiments.photo_folds import cross_validate, finetune_out_of_fold
+
+    if args.finetune and len(models) > 1:
+        raise UsageError("--finetune fine-tunes one model; give one --model")
+    folds = given(args, "folds")
+    cmd = command_line(args)
+    seed = {"seed": args.fold_seed} if not isinstance(args.fold_seed, Default) else {}
+    res = cross_validate(
+        models, args.photos, args.out, **folds, **seed, **given(args, "gallery", "device"), command=cmd
+    )
+    k = res["folds"]["k"]
+    for name, m in res["models"].items():
+        plain, oof = m["plain"], m["threshold"]
+        print(
+            f"{name}: {100 * plain['accuracy']:.1f}% of {plain['n']} photos at threshold 0.5; threshold "
+            f"chosen out of fold ({k} folds): {100 * oof['accuracy']:.1f}% "
+            f"(95% CI {100 * oof['ci95'][0]:.1f}-{100 * oof['ci95'][1]:.1f})"
+        )
+    if res["pick"]:
+        pick = res["pick"]
+        print(
+            f"model picked out of fold: {100 * pick['accuracy']:.1f}% "
+            f"(95% CI {100 * pick['ci95'][0]:.1f}-{100 * pick['ci95'][1]:.1f}; picked "
+            + ", ".join(f["picked"] for f in pick["folds"])
+            + ")"
+        )
+    if args.finetune:
+        ft = finetune_out_of_fold(
+            models[0],
+            args.photos,
+            Path(args.out) / "finetune",
+            **folds,
+            **seed,
+            **given(args, "device"),
+            command=cmd,
+        )
+        print(
+            f"fine-tuned on the other folds: {100 * ft['accuracy']:.1f}% "
+            f"(95% CI {100 * ft['ci95'][0]:.1f}-{100 * ft['ci95'][1]:.1f})"
+        )
     for name in ("report.md", "report.html", "results.json"):
         print(Path(args.out) / name)
     return 0

@@ -222,7 +222,7 @@ def _reference(path: Path, labels: pd.DataFrame) -> pd.DataFrame | None:
 def _warn_if_trained_on(model: str | Path, paths: list[Path]) -> None:
     """A :class:`teeter.learn.checkpoints.TrainedSceneWarning` when the run ``model`` names recorded any
     of these photos (by file stem) among the pictures it fit or was chosen on (a model fine-tuned
-    on photos); a model trained on renders alone records none."""
+    on photos records them as ``photos``); a model trained on renders alone records none."""
     from teeter.learn.checkpoints import TrainedSceneWarning
 
     if not Path(model).exists():
@@ -230,7 +230,7 @@ def _warn_if_trained_on(model: str | Path, paths: list[Path]) -> None:
     run = Path(model) if Path(model).is_dir() else Path(model).parent
     try:
         splits = json.loads((run / "splits.json").read_text())
-        seen = set(splits.get("fit", [])) | set(splits.get("validation", []))
+        seen = set(splits.get("fit", [])) | set(splits.get("validation", [])) | set(splits.get("photos", []))
     except (OSError, ValueError, AttributeError, TypeError):
         return
     hits = sorted(p.stem for p in paths if p.stem in seen)
