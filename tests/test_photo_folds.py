@@ -25,8 +25,9 @@ from teeter.experiments.photo_folds import (
 )
 from teeter.experiments.real import evaluate_photos
 from teeter.learn.checkpoints import TrainedSceneWarning
-from teeter.learn.inference import write_ensemble
+from teeter.learn.inference import save_ensemble, write_ensemble
 from teeter.learn.training import predict_images
+from teeter.rendering.pictures import decode
 
 FALLS = [1, 0, 1, 1, 0, 0, 1, 0, 1, 0, 0, 1]
 """Made-up labels of the 12 pictures, 6 of each."""
@@ -166,7 +167,26 @@ def test_an_ensemble_folder_answers_with_its_members_mean(photos: Path, tmp_path
     assert done.returncode == 0, done.stderr
     got = np.array([json.loads(line)["p_fall"] for line in done.stdout.splitlines()])
     assert got == pytest.approx((alone[0] + alone[1]) / 2, abs=2e-6)
+    one_file = save_ensemble([resolve_model("paper"), resolve_model("photo")], tmp_path / "ens.pt")
+    again = _teeter("predict", "--model", str(one_file), *pictures)
+    assert again.returncode == 0, again.stderr
+    assert [json.loads(line)["p_fall"] for line in again.stdout.splitlines()] == pytest.approx(got, abs=1e-6)
     (ens / "ensemble.json").write_text('{"members": ["only-one.pt"]}')
     bad = _teeter("predict", "--model", str(ens), *pictures)
     assert bad.returncode == 2 and bad.stdout == "" and bad.stderr.count("\n") == 1
     assert "is not an ensemble listing" in bad.stderr
+
+
+def test_the_shipped_photo_model_answers_with_the_mean_of_its_five_members(photos: Path) -> None:
+    import torch
+
+    from teeter.learn.inference import load_model
+
+    model = load_model("photo")
+    assert model.info["model_info"]["model"] == "ensemble" and len(model.net.members) == 5
+    pictures = sorted(str(p) for p in (photos / "images").iterdir())[:3]
+    x = torch.stack([torch.from_numpy(decode(p, model.size)[0].copy()) for p in pictures])
+    with torch.no_grad():
+        each = torch.stack([torch.sigmoid(m(x)) for m in model.net.members]).numpy()
+    assert model.predict(pictures) == pytest.approx(each.mean(axis=0), abs=1e-6)
+    assert each.std(axis=0).max() > 1e-3  # the members differ, so the mean is not any one of them

@@ -19,8 +19,9 @@ def add_parser(sub: Subparsers) -> None:
     q.add_argument(
         "--model",
         required=True,
-        help="a shipped model's name (teeter models lists them, e.g. paper), a run folder (its best.pt) "
-        "or a checkpoint .pt; pictures are resized to the model's size as training did",
+        help="a shipped model's name (teeter models lists them, e.g. paper), a run folder (its best.pt), "
+        "a checkpoint .pt, or an ensemble (a folder with ensemble.json listing members); pictures are "
+        "resized to the model's size as training did",
     )
     q.add_argument(
         "--masks",

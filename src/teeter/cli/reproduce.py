@@ -28,7 +28,7 @@ def add_parser(sub: Subparsers) -> None:
         "reproduce",
         help="generate data, run the experiments, write the report",
         description="Generate data, run the paper's three experiments and the pilot, and write the "
-        "report; with --preset photo, retrain the photo model and score it on real photos.",
+        "report; with --preset photo, retrain the photo model's seed-0 member and score it on real photos.",
     )
     rp = functools.partial(Default, "experiments", "reproduce")
     u.add_argument(

@@ -111,8 +111,9 @@ SHARED_PHOTOS = "../shared/real/lerer-photos"
 
 @dataclass(frozen=True)
 class PhotoPreset:
-    """How the shipped ``photo`` checkpoint is made (docs/real.md): randomized cube renders, a
-    towernet from scratch with the recipe chosen on a rendered validation split, then the photos."""
+    """How one member of the shipped ``photo`` ensemble (the seed-0 one) is made (docs/real.md):
+    randomized cube renders, a towernet from scratch with the recipe chosen on a rendered validation
+    split, then the photos."""
 
     name: str = "photo"
     per_group: int = 700

@@ -166,7 +166,7 @@ def _load_ensemble(folder: Path, spec: str, device: str | torch.device) -> Train
         raise TrainError(f"the members of the ensemble {folder} take different sizes ({sorted(sizes)} px)")
     net = EnsembleNet([m.net for m in loaded]).eval()
     meta = {
-        "model_info": {"model": "ensemble", "members": [m.info["model_info"] for m in loaded]},
+        "model_info": _ensemble_info(loaded),
         "size": loaded[0].size,
         "epoch": [m.info["epoch"] for m in loaded],
         "path": str(folder / ENSEMBLE),
@@ -175,10 +175,51 @@ def _load_ensemble(folder: Path, spec: str, device: str | torch.device) -> Train
     return TrainedModel(net, meta, loaded[0].size, spec, torch.device(device))
 
 
+def _network(info: dict[str, Any]) -> StabilityNet | EnsembleNet:
+    """An untrained network of the kind a checkpoint's ``model_info`` records (an ensemble's
+    ``members`` each built so), for its saved weights to be loaded into."""
+    if info["model"] == "ensemble":
+        return EnsembleNet([_network(m) for m in info["members"]])
+    return build_model(info["model"], pretrained=False, target=info.get("target", "label"))[0]
+
+
+def save_ensemble(members: Sequence[str | Path], path: str | Path) -> Path:
+    """One checkpoint file holding every member's weights (two or more run folders or .pt files
+    of one input size), which :func:`load_model` loads as their :class:`EnsembleNet`: how an
+    ensemble ships as a single file under one name."""
+    from teeter.base.files import atomic_torch_save
+
+    if len(members) < 2:
+        raise TrainError(f"an ensemble needs two or more members, got {len(members)}")
+    loaded = [load_model(m) for m in members]
+    sizes = {m.size for m in loaded}
+    if len(sizes) > 1:
+        raise TrainError(f"the members take different sizes ({sorted(sizes)} px); give members of one size")
+    net = EnsembleNet([m.net for m in loaded])
+    state = {
+        "model_state": net.state_dict(),
+        "model_info": _ensemble_info(loaded),
+        "size": loaded[0].size,
+        "epoch": [m.info["epoch"] for m in loaded],
+    }
+    atomic_torch_save(state, Path(path))
+    return Path(path)
+
+
+def _ensemble_info(loaded: Sequence[TrainedModel]) -> dict[str, Any]:
+    infos = [m.info["model_info"] for m in loaded]
+    return {
+        "model": "ensemble",
+        "pretrained": any(bool(i.get("pretrained")) for i in infos),
+        "members": infos,
+    }
+
+
 def load_model(path: str | Path, device: str | torch.device = "cpu") -> TrainedModel:
-    """A trained model and its record from a run folder (its best.pt), a checkpoint file, the
-    name of a shipped checkpoint (``teeter models``; :func:`teeter.learn.checkpoints.resolve_model`),
-    or an ensemble folder (its :data:`ENSEMBLE` listing; :func:`write_ensemble`)."""
+    """A trained model and its record from a run folder (its best.pt), a checkpoint file (an
+    ensemble's too, :func:`save_ensemble`), the name of a shipped checkpoint (``teeter models``;
+    :func:`teeter.learn.checkpoints.resolve_model`), or an ensemble folder (its :data:`ENSEMBLE`
+    listing; :func:`write_ensemble`)."""
     from teeter.learn.checkpoints import shipped
 
     p = resolve_model(path)
@@ -190,8 +231,7 @@ def load_model(path: str | Path, device: str | torch.device = "cpu") -> TrainedM
         raise TrainError(f"no checkpoint at {p}; give a run folder made by 'teeter train' or a .pt file")
     try:
         ckpt = torch.load(p, map_location="cpu", weights_only=True)
-        info = ckpt["model_info"]
-        model, _ = build_model(info["model"], pretrained=False, target=info.get("target", "label"))
+        model = _network(ckpt["model_info"])
         model.load_state_dict(ckpt["model_state"])
     except (
         RuntimeError,
