@@ -123,8 +123,9 @@ def test_out_of_fold_scores_are_the_means_over_folds_worked_by_hand(photos: Path
 
 
 @pytest.mark.slow
-def test_a_fine_tune_never_sees_its_test_fold(photos: Path, tmp_path: Path) -> None:
-    res = finetune_out_of_fold("paper", photos, tmp_path / "ft", folds=3, epochs=1)
+@pytest.mark.parametrize("model", ["paper", "photo"])  # one network; an ensemble, member by member
+def test_a_fine_tune_never_sees_its_test_fold(photos: Path, tmp_path: Path, model: str) -> None:
+    res = finetune_out_of_fold(model, photos, tmp_path / "ft", folds=3, epochs=1)
     names = set(pd.read_csv(photos / "labels.csv")["image"])
     tested = [set(f["test"]) for f in res["folds"]]
     assert set().union(*tested) == names and sum(map(len, tested)) == len(names)
@@ -136,6 +137,8 @@ def test_a_fine_tune_never_sees_its_test_fold(photos: Path, tmp_path: Path) -> N
         said = [str(w.message) for w in caught if issubclass(w.category, TrainedSceneWarning)]
         assert len(said) == 1 and said[0].startswith(f"{len(f['fit'])} of the {len(names)} photos")
     assert res["correct"] == sum(f["correct"] for f in res["folds"]) and res["n"] == len(names)
+    before = np.array([r["p_fall_before"] for r in res["photos"]])
+    assert not np.allclose(before, [r["p_fall"] for r in res["photos"]])  # the fine-tune changed it
 
 
 def _teeter(*args: str) -> subprocess.CompletedProcess:

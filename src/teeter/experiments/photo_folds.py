@@ -14,6 +14,7 @@ label the photos are sorted by a hash of the seed and their name and dealt to th
 from __future__ import annotations
 
 import hashlib
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -302,30 +303,48 @@ def finetune(
     seed: int = 0,
     device: str = "cpu",
 ) -> list[str]:
-    """Fine-tune ``model`` (one network, not an ensemble) on these photos, every layer, with
-    left-right flips, and write OUT/best.pt (its last epoch) and OUT/splits.json naming the photos
-    it fit (``photos``, by file stem, so scoring it on them warns); returns the names it read."""
+    """Fine-tune ``model`` on these photos (every layer, with left-right flips; an ensemble member
+    by member, each on its own loss) and write OUT/best.pt (its last epoch) and OUT/splits.json
+    naming the photos it fit (``photos``, by file stem, so scoring it on them warns); returns the
+    names it read."""
     import torch
-    from torch import nn
 
     from teeter.base.files import atomic_torch_save
     from teeter.base.json_files import write_json
     from teeter.learn.devices import pick_device, set_cpu_threads
     from teeter.learn.foldercache import read_picture
     from teeter.learn.inference import EnsembleNet, load_model
-    from teeter.learn.trainconfig import TrainError
-    from teeter.learn.trainloop import mirror
 
     set_cpu_threads(None)
     dev = pick_device(device)
     loaded = load_model(model, dev)
-    if isinstance(loaded.net, EnsembleNet):
-        raise TrainError(f"{model} is an ensemble; fine-tune one of its members")
-    torch.manual_seed(seed)
     read = [str(Path(p).name) for p in paths]
     x = torch.stack([read_picture(p, loaded.size)[0] for p in paths])
     y = torch.tensor(list(falls), dtype=torch.float32)
-    net = loaded.net
+    nets = list(loaded.net.members) if isinstance(loaded.net, EnsembleNet) else [loaded.net]
+    for i, net in enumerate(nets):
+        _fit(net, x, y, epochs=epochs, lr=lr, seed=seed + i, device=dev)
+    loaded.net.eval()
+    out.mkdir(parents=True, exist_ok=True)
+    state = {
+        "model_state": loaded.net.state_dict(),
+        "model_info": {**loaded.info["model_info"], "finetuned_on_photos": len(read)},
+        "size": loaded.size,
+        "epoch": epochs,
+    }
+    atomic_torch_save(state, out / "best.pt")
+    write_json(out / "splits.json", {"photos": [Path(r).stem for r in read]})
+    return read
+
+
+def _fit(net: Any, x: Any, y: Any, *, epochs: int, lr: float, seed: int, device: Any) -> None:
+    """Train one network on pictures ``x`` (uint8) and labels ``y``, half of each batch mirrored."""
+    import torch
+    from torch import nn
+
+    from teeter.learn.trainloop import mirror
+
+    torch.manual_seed(seed)
     net.train()
     opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=1e-4)
     loss_fn = nn.BCEWithLogitsLoss()
@@ -336,21 +355,11 @@ def finetune(
             idx = order[i : i + FINETUNE_BATCH]
             if len(idx) < 2:
                 continue
-            xb = mirror(x[idx], torch.rand(len(idx), generator=gen) < 0.5).to(dev)
+            xb = mirror(x[idx], torch.rand(len(idx), generator=gen) < 0.5).to(device)
             opt.zero_grad()
-            loss_fn(net(xb), y[idx].to(dev)).backward()
+            loss_fn(net(xb), y[idx].to(device)).backward()
             opt.step()
     net.eval()
-    out.mkdir(parents=True, exist_ok=True)
-    state = {
-        "model_state": net.state_dict(),
-        "model_info": {**loaded.info["model_info"], "finetuned_on_photos": len(read)},
-        "size": loaded.size,
-        "epoch": epochs,
-    }
-    atomic_torch_save(state, out / "best.pt")
-    write_json(out / "splits.json", {"photos": [Path(r).stem for r in read]})
-    return read
 
 
 def finetune_out_of_fold(
@@ -370,7 +379,7 @@ def finetune_out_of_fold(
     with the pooled out-of-fold ``accuracy`` (``correct``, ``n``, ``ci95``, ``mean_over_folds``),
     ``folds`` (per fold: ``fit``, the photo names that fine-tune read, ``test``, its own photos,
     ``correct``, ``accuracy``) and ``plain``, the model before fine-tuning on the same photos."""
-    from teeter.learn.inference import predict_with_model
+    from teeter.learn.inference import SizeWarning, predict_with_model
 
     found, _ = _checked([model], photos, folds)
     out = writable_folder(out, "out")
@@ -378,7 +387,9 @@ def finetune_out_of_fold(
     fold = photo_folds(found.labels, folds, seed)
     paths = found.paths()
     names = found.labels["image"].tolist()
-    rows, _ = predict_with_model(model, [str(p) for p in paths], device)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", SizeWarning)  # photos are of their own size, as evaluate_photos says
+        rows, _ = predict_with_model(model, [str(p) for p in paths], device)
     before = np.array([r["p_fall"] for r in rows], dtype=float)
     p_after = np.zeros(len(falls))
     per_fold = []
@@ -389,7 +400,9 @@ def finetune_out_of_fold(
         read = finetune(
             model, [paths[i] for i in fit], falls[fit], run, epochs=epochs, lr=lr, seed=seed, device=device
         )
-        scored, _ = predict_with_model(run, [str(paths[i]) for i in test], device)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", SizeWarning)
+            scored, _ = predict_with_model(run, [str(paths[i]) for i in test], device)
         p_after[test] = [r["p_fall"] for r in scored]
         right = _right(p_after[test], falls[test], THRESHOLD)
         per_fold.append(
