@@ -159,6 +159,25 @@ def test_bad_folds_are_one_line_exit_2_and_nothing_written(photos: Path, tmp_pat
     assert not out.exists()
 
 
+@pytest.mark.slow
+def test_several_models_as_a_comma_list_are_picked_out_of_fold_over_the_default_folds(
+    photos: Path, tmp_path: Path
+) -> None:
+    from teeter.experiments.photo_folds import FOLDS
+
+    out = tmp_path / "out"
+    done = _teeter("experiment", "real", "--model", "paper,photo", "--photos", str(photos), "--out", str(out))
+    assert done.returncode == 0, done.stderr
+    res = json.loads((out / "results.json").read_text())
+    assert res["folds"]["k"] == FOLDS and len(res["pick"]["folds"]) == FOLDS
+    assert sorted(p.name for p in (out / "models").iterdir()) == ["1-paper", "2-photo"]
+    picked = f"model picked out of fold: {100 * res['pick']['accuracy']:.1f}%"
+    assert picked in done.stdout and str(out / "report.md") in done.stdout
+    nowhere = tmp_path / "x"
+    empty = _teeter("experiment", "real", "--model", ",", "--photos", str(photos), "--out", str(nowhere))
+    assert empty.returncode == 2 and empty.stderr.count("\n") == 1 and not nowhere.exists()
+
+
 def test_an_ensemble_folder_answers_with_its_members_mean(photos: Path, tmp_path: Path) -> None:
     pictures = sorted(str(p) for p in (photos / "images").iterdir())[:4]
     ens = tmp_path / "ens"

@@ -138,6 +138,8 @@ def run_real(args: argparse.Namespace) -> int:
 
     out_folder(args.out)
     models = [m for arg in args.model for m in arg.split(",") if m]
+    if not models:
+        raise UsageError("--model names no model; give a shipped name, a run folder or a .pt file")
     if len(models) > 1 or not isinstance(args.folds, Default) or args.finetune:
         return _run_folds(args, models)
     res = evaluate_photos(
