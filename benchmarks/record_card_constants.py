@@ -70,7 +70,7 @@ def main() -> int:
     )
     entry["groups"] = list(groups_of(list(train["scene_id"])))
     if args.photos:
-        from teeter.experiments.real import load_photos
+        from teeter.experiments.photo_folder import load_photos
 
         labels = load_photos(args.photos).labels
         if len(labels) != entry["accuracy"]["photos"]["n"]:

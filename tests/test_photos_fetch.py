@@ -23,8 +23,8 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
+from teeter.experiments.photo_folder import load_photos
 from teeter.experiments.photos import MANIFEST, VLM_NAMES
-from teeter.experiments.real import load_photos
 from teeter.learn.checkpoints import shipped
 
 SHARED = Path(

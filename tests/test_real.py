@@ -19,7 +19,8 @@ from PIL import Image
 
 from teeter import cli
 from teeter.data.dataset import GenerateConfig, generate, load_index
-from teeter.experiments.real import PhotoError, evaluate_photos, load_photos
+from teeter.experiments.photo_folder import PhotoError, load_photos
+from teeter.experiments.real import evaluate_photos
 from teeter.learn.training import SizeWarning, predict_images
 from teeter.rendering.pictures import decode
 

@@ -25,7 +25,8 @@ import pandas as pd
 from teeter.base.files import atomic_path, writable_folder
 from teeter.base.json_files import MadeBy, json_records, write_results
 from teeter.base.report import Block, Heading, Paragraph, Table, percent, percent_range
-from teeter.experiments.real import CITATIONS, PhotoError, Photos, evaluate_photos, load_photos
+from teeter.experiments.photo_folder import CITATIONS, PhotoError, Photos, load_photos
+from teeter.experiments.real import evaluate_photos
 from teeter.judge.scoring import THRESHOLD, wilson
 
 FOLDS = 5

@@ -35,7 +35,7 @@ import pandas as pd
 
 from teeter.base.errors import TeeterError
 from teeter.base.files import TEMP, process_alive, writable_folder
-from teeter.experiments.real import HUMANS, IMAGES, LABELS, VLMS
+from teeter.experiments.photo_folder import HUMANS, IMAGES, LABELS, VLMS
 
 MANIFEST = Path(__file__).with_name("photos.json")
 """The shipped manifest: the pinned commit, its raw-file URL and every file's SHA-256 and size."""

@@ -46,7 +46,8 @@ def reproduce_photo(
     ``runs``, ``overview``). The photo folder is checked before anything is made; a rerun resumes."""
     from teeter.base.files import writable_folder
     from teeter.data.dataset import generate
-    from teeter.experiments.real import evaluate_photos, load_photos
+    from teeter.experiments.photo_folder import load_photos
+    from teeter.experiments.real import evaluate_photos
     from teeter.learn.training import check_config, train_and_evaluate
 
     load_photos(photos)
