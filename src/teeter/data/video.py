@@ -54,6 +54,20 @@ def check_fps(fps: Any) -> None:
         raise VideoError(f"the frame rate must be above 0 and at most 1000 fps (got {fps!r})")
 
 
+def _checked(data: str | Path, size: int | None, fps: float | None) -> tuple[dict[str, Any], int]:
+    """The dataset card's parameters and the video size (None: the dataset's picture size), once
+    PyAV is there and ``size`` and ``fps`` are valid."""
+    from teeter.data.datafolder import load_card
+
+    _av()
+    params = load_card(data).get("parameters", {})
+    size = int(params.get("size", 0)) if size is None else size
+    check_size(size)
+    if fps is not None:
+        check_fps(fps)
+    return params, size
+
+
 def scene_frames(
     scene: Scene, traj: Trajectory, size: int, camera: Camera | None = None
 ) -> Iterator[Rendering]:
@@ -137,16 +151,11 @@ def video(
     rate); return the MP4 paths. Every argument is checked before anything is written."""
     from tqdm.auto import tqdm
 
-    from teeter.data.datafolder import load_card, load_index
+    from teeter.data.datafolder import load_index
     from teeter.data.trajectories import by_scene, load_trajectories
     from teeter.scene.tower import scene_from_dict
 
-    _av()
-    params = load_card(data).get("parameters", {})
-    size = int(params.get("size", 0)) if size is None else size
-    check_size(size)
-    if fps is not None:
-        check_fps(fps)
+    params, size = _checked(data, size, fps)
     trajs = by_scene(load_trajectories(data))
     known = list(trajs)
     wanted = known if scenes is None else list(dict.fromkeys(scenes))
@@ -195,15 +204,10 @@ def dataset_scene_video(
     """Write one scene's video of the dataset folder ``data`` to ``out`` (its trajectory from the
     dataset's table, or simulated again as it was labelled where there is none); ``size`` None is
     the dataset's picture size. Return the number of frames."""
-    from teeter.data.datafolder import get_scene, load_card
+    from teeter.data.datafolder import get_scene
     from teeter.data.trajectories import trajectories_for
 
-    _av()
-    params = load_card(data).get("parameters", {})
-    size = int(params.get("size", 0)) if size is None else size
-    check_size(size)
-    if fps is not None:
-        check_fps(fps)
+    params, size = _checked(data, size, fps)
     scene = get_scene(data, scene_id)
     traj = trajectories_for(data, [scene_id])[scene_id]
     return scene_video(

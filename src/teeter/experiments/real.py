@@ -1,20 +1,9 @@
 """Real photographs of towers: a trained model scored on them beside people and other judges.
 
-A photo folder (:func:`~teeter.experiments.photo_folder.load_photos`) holds the pictures, in
-``images/`` or, where there is no such folder, beside the CSV files, and
-
-- ``labels.csv``: ``image,falls``, one row per photo; ``image`` the file name inside the pictures
-  folder, ``falls`` 1 when the real tower fell, 0 when it stood;
-- optionally ``humans.csv``: ``image`` and one column per person, 1 = said it falls, 0 = said it
-  stands, blank = gave no answer;
-- optionally ``vlms.csv``: ``image`` and one column per vision-language model (or any other
-  judge), coded the same way.
-
-Each reference file lists exactly the photos of labels.csv. This is the layout of the shared
-folder ``../shared/real/lerer-photos`` (Lerer, Gross and Fergus 2016's photos, with the answers
-Schulze Buschoff et al. 2025 collected). :func:`evaluate_photos` writes OUT/results.json,
-OUT/report.md|html, OUT/predictions.csv and the gallery pictures; ``teeter experiment real`` is
-that function on the command line.
+A photo folder (:mod:`teeter.experiments.photo_folder`: the pictures, labels.csv and, optionally,
+people's and other judges' answers) is what a model is scored on. :func:`evaluate_photos` writes
+OUT/results.json, OUT/report.md|html, OUT/predictions.csv and the gallery pictures; ``teeter
+experiment real`` is that function on the command line.
 
 How every judge is scored (:func:`teeter.judge.scoring.answers_accuracy`): accuracy over every photo in
 the folder, a missing answer counted as not correct (so a judge is never flattered by the photos
