@@ -27,9 +27,9 @@ def add_parser(sub: Subparsers) -> None:
     """Add ``experiment`` and its subcommands to the parent's subparsers ``sub``."""
     e = sub.add_parser(
         "experiment",
-        help="the paper's experiments, or a model on real photos",
-        description="The paper's experiments (intra, cross, general, pilot, all), or a trained model "
-        "scored on real photos (real).",
+        help="the paper's experiments, real photos, the ceiling",
+        description="The paper's experiments (intra, cross, general, pilot, all), a trained model "
+        "scored on real photos (real), or the ceiling ladder of judges from statics to pictures (ceiling).",
     )
     es = e.add_subparsers(dest="which", required=True, parser_class=Parser)
     helps = {
