@@ -110,6 +110,7 @@ def main() -> None:
                 "general_pooled": res.get("pooled"),
                 "summary": summary(res["cells"]),
                 "train_seconds": {r: v["seconds"] for r, v in res["runs"].items()},
+                "best_epoch": {r: v.get("best_epoch") for r, v in res["runs"].items()},
             }
             runs[name, seed] = exp / "general" / "runs" / "all"
         record["datasets"][name] = {
