@@ -1,6 +1,8 @@
 """Fixtures shared by several test files."""
 
 import http.client
+import importlib.util
+import os
 import shutil
 import sqlite3
 import subprocess
@@ -13,6 +15,22 @@ import pytest
 from teeter.data.dataset import GenerateConfig, generate
 
 TINY_GROUPS = ("4B-2D-Uni", "10B-3D-Uni")
+
+CHROMIUM = Path(os.environ.get("TEETER_CHROMIUM", "/usr/bin/chromium"))
+"""Debian's chromium, which the browser tests drive through Playwright."""
+NEEDS = (
+    "the browser tests need Debian's chromium (apt-get install -y chromium) and playwright "
+    "(pip install -e '.[test]')"
+)
+
+
+def require_browser() -> None:
+    """At the top of a browser test module: skip it, saying why, where chromium or playwright is
+    missing; under CI (``TEETER_REQUIRE_BROWSER``) a browser that failed to install is a failure."""
+    if not CHROMIUM.exists() or importlib.util.find_spec("playwright") is None:
+        if os.environ.get("TEETER_REQUIRE_BROWSER"):
+            pytest.fail(NEEDS, pytrace=False)
+        pytest.skip(NEEDS, allow_module_level=True)
 
 
 @pytest.fixture(scope="session")

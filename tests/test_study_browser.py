@@ -3,9 +3,7 @@ started here on a free loopback port, and the SQLite file is read back after eve
 
 from __future__ import annotations
 
-import importlib.util
 import io
-import os
 import sqlite3
 from pathlib import Path
 
@@ -13,21 +11,12 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from conftest import CHROMIUM, Server, order, require_browser, study_data
 from teeter.study import PICTURE_SIZE, RATINGS, create_study
 
-CHROMIUM = Path(os.environ.get("TEETER_CHROMIUM", "/usr/bin/chromium"))
-NEEDS = (
-    "the browser tests need Debian's chromium (apt-get install -y chromium) and playwright "
-    "(pip install -e '.[test]')"
-)
-if not CHROMIUM.exists() or importlib.util.find_spec("playwright") is None:
-    if os.environ.get("TEETER_REQUIRE_BROWSER"):  # CI: a browser that failed to install is a failure
-        pytest.fail(NEEDS, pytrace=False)
-    pytest.skip(NEEDS, allow_module_level=True)
+require_browser()
 
 import playwright.sync_api as sync_api  # noqa: E402
-
-from conftest import Server, order, study_data  # noqa: E402
 
 pytestmark = pytest.mark.browser
 
