@@ -46,12 +46,17 @@ class MadeBy:
     parameters: Mapping[str, Any]
     versions: Mapping[str, Any]
 
+    def __post_init__(self) -> None:
+        # held as JSON holds them (tuples as lists), so what a writer returns equals what a reader reads
+        for name in ("parameters", "versions"):
+            object.__setattr__(self, name, json.loads(json.dumps(dict(getattr(self, name)), default=str)))
+
     @classmethod
     def now(cls, command: str | None, parameters: Mapping[str, Any], *packages: str) -> MadeBy:
-        """This run's record: ``parameters`` as JSON will hold them, the versions of ``packages``."""
+        """This run's record: ``parameters``, the versions of ``packages``."""
         from teeter import versions
 
-        return cls(command, json.loads(json.dumps(dict(parameters), default=str)), versions(*packages))
+        return cls(command, parameters, versions(*packages))
 
     @classmethod
     def of(cls, record: Mapping[str, Any]) -> MadeBy:
@@ -59,11 +64,10 @@ class MadeBy:
         return cls(record.get("command"), record.get("parameters") or {}, record.get("versions") or {})
 
     def stamp(self, numbers: Mapping[str, Any]) -> dict[str, Any]:
-        """``numbers`` with this record beside them, as every results file holds them (and as JSON
-        holds them: tuples as lists), so what a writer returns equals what a reader reads."""
+        """``numbers`` with this record beside them, as every results file holds them."""
         kept = {k: v for k, v in numbers.items() if k not in MADE_BY}
-        made = {"parameters": self.parameters, "command": self.command, "versions": self.versions}
-        return {**kept, **json.loads(json.dumps(made, default=str))}
+        made = {"parameters": dict(self.parameters), "command": self.command, "versions": dict(self.versions)}
+        return {**kept, **made}
 
 
 def write_results(
