@@ -1,17 +1,23 @@
-"""A reading of a tower matched to the truth and judged (statics, Bullet, MuJoCo): real datasets,
-real engines."""
+"""A reading of a tower matched to the truth and judged (statics, Bullet, MuJoCo), and drawn over
+its picture by ``teeter show --estimate``: real datasets, real engines, real subprocess runs."""
 
 from __future__ import annotations
 
+import io
 import json
 import math
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from PIL import Image
 
+from teeter.data.datafolder import read_file
 from teeter.data.dataset import GenerateConfig, generate, get_sim, load_card, load_index
 from teeter.judge.baselines import perceive, sample_rng
+from teeter.judge.reading_figure import box_pixels
 from teeter.judge.readings import (
     JUDGES,
     ReadingError,
@@ -31,6 +37,18 @@ LONG = (0.6, 0.2, 0.2)
 def column(shift: float = 0.0) -> Scene:
     """Three long blocks stacked in the plane y = 0, the top one moved ``shift`` (m) along x."""
     return Scene([Block(LONG, (0.0, 0.0, 0.1)), Block(LONG, (0.0, 0.0, 0.3)), Block(LONG, (shift, 0.0, 0.5))])
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "teeter", *args], capture_output=True, text=True)
+
+
+def one_line_error(result: subprocess.CompletedProcess, *needles: str) -> None:
+    assert result.returncode == 2, (result.returncode, result.stderr)
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1, result.stderr
+    for needle in needles:
+        assert needle in lines[0], lines[0]
 
 
 # --- matching ---------------------------------------------------------------------------------
@@ -219,3 +237,64 @@ def test_bad_matching_input_is_one_line():
         reading_errors([])
     with pytest.raises(ReadingError, match="no blocks cannot be judged"):
         judge_reading(Scene([]))
+
+
+# --- teeter show --estimate --------------------------------------------------------------------
+
+
+def mask_box(data: Path, scene_id: str) -> np.ndarray:
+    """The block pixels' bounding box in the dataset's block-id mask: left, top, right, bottom
+    edges (px)."""
+    row = load_index(data).set_index("scene_id").loc[scene_id]
+    rows, cols = np.nonzero(np.asarray(Image.open(io.BytesIO(read_file(data, row["mask"])))) > 0)
+    return np.array([cols.min(), rows.min(), cols.max() + 1, rows.max() + 1])
+
+
+def wireframe_box(data: Path, scene_id: str, size: int) -> np.ndarray:
+    truth = get_sim(data, scene_id)["scene"]
+    camera = scene_camera(truth, load_card(data)["parameters"]["camera"])
+    px = np.clip(box_pixels(truth, truth, camera, size).reshape(-1, 2), 0, size)
+    return np.array([px[:, 0].min(), px[:, 1].min(), px[:, 0].max(), px[:, 1].max()])
+
+
+def test_show_estimate_draws_the_true_boxes_on_the_block_pixels(paper_data, tmp_path):
+    index = load_index(paper_data)
+    for scene_id in index["scene_id"]:
+        assert np.abs(wireframe_box(paper_data, scene_id, 32) - mask_box(paper_data, scene_id)).max() <= 1.5
+    scene_id = index["scene_id"].iloc[-1]
+    estimate = tmp_path / "estimate.json"
+    estimate.write_text(run_cli("scene", str(paper_data), scene_id).stdout)
+    out = tmp_path / "reading.png"
+    shown = run_cli("show", str(paper_data), scene_id, "--estimate", str(estimate), "--out", str(out))
+    assert shown.returncode == 0, shown.stderr
+    assert shown.stdout.strip() == str(out)
+    with Image.open(out) as png:
+        png.load()
+        width, height = png.size
+    assert png.format == "PNG" and width > 1.5 * height
+
+
+def test_show_estimate_follows_a_randomized_look_roll_and_crop_included(tmp_path):
+    data = tmp_path / "cubes"
+    generate(data, GenerateConfig(groups=("2C", "4C"), per_group=2, size=64), workers=1, progress=False)
+    index = load_index(data)
+    looks = [get_sim(data, s)["scene"].meta["look"] for s in index["scene_id"]]
+    assert any(abs(look["roll"]) > 1 for look in looks) and any(look["crop"] < 0.9 for look in looks)
+    for scene_id in index["scene_id"]:
+        assert np.abs(wireframe_box(data, scene_id, 64) - mask_box(data, scene_id)).max() <= 2.0, scene_id
+
+
+def test_a_missing_or_malformed_estimate_is_one_line_and_writes_nothing(paper_data, tmp_path):
+    scene_id = load_index(paper_data)["scene_id"].iloc[0]
+    out = tmp_path / "reading.png"
+    (tmp_path / "bad.json").write_text('{"blocks": [{"size": [0.2, 0.2], "position": [0, 0, 0.1]}]}')
+    (tmp_path / "broken.json").write_text('{"blocks": [')
+    for estimate, message in (
+        (tmp_path / "none.json", "cannot read scene file"),
+        (tmp_path / "bad.json", "block 0"),
+        (tmp_path / "broken.json", "is not valid JSON"),
+    ):
+        shown = run_cli("show", str(paper_data), scene_id, "--estimate", str(estimate), "--out", str(out))
+        one_line_error(shown, "teeter show: error:", message)
+        assert not out.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.json", "broken.json"]

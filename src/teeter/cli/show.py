@@ -1,5 +1,5 @@
-"""``teeter show``: one dataset scene's picture, label, fall mask and final state as a PNG, and with
-``--video`` its fall as an MP4."""
+"""``teeter show``: one dataset scene's picture, label, fall mask and final state as a PNG, with
+``--video`` its fall as an MP4, and with ``--estimate`` its true boxes beside a reading's."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ def add_parser(sub: Subparsers) -> None:
         "show",
         help="one scene's picture, label, fall mask and final state",
         description="Draw one dataset scene as a PNG: its picture with its label, its fall mask and "
-        "its final state.",
+        "its final state; with --estimate, its true boxes beside a reading's.",
     )
     w.add_argument("data", help="dataset folder")
     w.add_argument("scene_id", help="a scene id of its index, like 4B-2D-Uni-000000")
@@ -27,6 +27,14 @@ def add_parser(sub: Subparsers) -> None:
         "trajectory or, where the dataset has none, simulated again as it was labelled "
         "(docs/dataset.md#videos)",
     )
+    w.add_argument(
+        "--estimate",
+        default=None,
+        metavar="FILE.json",
+        help="instead, draw the picture twice: the true boxes over one, the boxes of this scene file "
+        "(a reading of the picture, as teeter simulate reads) over the other, each with its block "
+        "count and statics verdict (docs/baselines.md#judging-a-reading)",
+    )
     w.set_defaults(func=run)
 
 
@@ -36,12 +44,22 @@ def run(args: argparse.Namespace) -> int:
 
     out = out_file(args.out or f"{args.scene_id}.png", "--out")
     video = out_file(args.video, "--video") if args.video is not None else None
+    estimate = None
+    if args.estimate is not None:
+        from teeter.scene.tower import load_scene
+
+        estimate = load_scene(args.estimate)
     try:
         if video is not None:  # first: the video's checks are the ones a dataset can fail
             from teeter.data.video import dataset_scene_video
 
             dataset_scene_video(args.data, args.scene_id, video)
-        written = show_dataset_scene(args.data, args.scene_id, out)
+        if estimate is not None:
+            from teeter.judge.reading_figure import show_reading
+
+            written = show_reading(args.data, args.scene_id, estimate, out)
+        else:
+            written = show_dataset_scene(args.data, args.scene_id, out)
     except OSError as e:
         raise cannot_write(e, out if video is None or video.exists() else video) from None
     print(written)
