@@ -203,6 +203,7 @@ def _code_choices() -> dict[str, tuple[str, ...]]:
     from teeter.judge.baselines import METHODS
     from teeter.judge.baselines import SPLITS as HALVES
     from teeter.learn.models import MODEL_NAMES, TARGETS
+    from teeter.learn.reader_config import TRAIN_MODELS
     from teeter.learn.training import MIRRORS
     from teeter.physics.simulation import ENGINES
     from teeter.scene.camera import FRAMINGS
@@ -225,6 +226,7 @@ def _code_choices() -> dict[str, tuple[str, ...]]:
         "baseline split": HALVES,
         "format": FORMATS,
         "feedback": FEEDBACK,
+        "train model": TRAIN_MODELS,
     }
 
 

@@ -7,6 +7,7 @@ import argparse
 from collections.abc import Callable
 
 from teeter.cli.common import Default, positive
+from teeter.learn.reader_config import READER
 from teeter.learn.trainconfig import MODEL_NAMES, TARGETS
 
 DEVICE_HELP = "auto (the first of cuda, mps, cpu there is), cpu, cuda, cuda:N or mps (default %(default)s)"
@@ -119,18 +120,27 @@ def add_verify_flag(p: argparse.ArgumentParser, default: Default) -> None:
     )
 
 
-def add_training_flags(p: argparse.ArgumentParser, default: Callable[[str], Default]) -> None:
+def add_training_flags(
+    p: argparse.ArgumentParser, default: Callable[[str], Default], models: tuple[str, ...] = MODEL_NAMES
+) -> None:
     """The flags that say how a network is trained, as `train` and every paper experiment take them;
-    ``default(name)`` reads each default from the command's own dataclass."""
+    ``default(name)`` reads each default from the command's own dataclass; ``models`` the choices."""
     p.add_argument(
         "--model",
-        choices=MODEL_NAMES,
+        choices=models,
         metavar="MODEL",
         default=default("model"),
         help="the network: towernet, a compact CNN for CPUs (98k parameters); towernet-s and "
         "towernet-l, the same at half and double width; lenet, the paper's from-scratch LeNet; "
         "alexnet, vgg16 (the paper's), resnet18 and mobilenet_v3_small, torchvision's, which "
-        "--pretrained can start from ImageNet weights (default %(default)s)",
+        "--pretrained can start from ImageNet weights"
+        + (
+            "; reader, the block reader: it reads each block out of the picture and physics judges "
+            "them (docs/learning.md#the-block-reader)"
+            if READER in models
+            else ""
+        )
+        + " (default %(default)s)",
     )
     p.add_argument(
         "--pretrained",

@@ -5,8 +5,9 @@ from __future__ import annotations
 import argparse
 import functools
 
-from teeter.cli.common import Default, Subparsers, given, groups_arg, positive, pretrained_arg
+from teeter.cli.common import Default, Subparsers, UsageError, given, groups_arg, positive, pretrained_arg
 from teeter.cli.options import TRAIN_OPTIONS, add_training_flags, add_verify_flag
+from teeter.learn.reader_config import READER, TRAIN_MODELS
 from teeter.learn.trainconfig import MIRRORS
 
 
@@ -25,7 +26,7 @@ def add_parser(sub: Subparsers) -> None:
     t.add_argument("--train-groups", default=None, help="'all' or comma-separated groups (default: all)")
     t.add_argument("--test-groups", default=None, help="groups to evaluate on (default: the training groups)")
     tc = functools.partial(Default, "learn.trainconfig", "TrainConfig")
-    add_training_flags(t, tc)
+    add_training_flags(t, tc, TRAIN_MODELS)
     t.add_argument("--lr", type=float, default=tc("lr"), help="peak learning rate (default: per model)")
     t.add_argument(
         "--val-fraction",
@@ -66,8 +67,16 @@ def add_parser(sub: Subparsers) -> None:
     t.set_defaults(func=run)
 
 
+READER_FLAGS = ("epochs", "size", "batch_size", "seed", "lr", "val_fraction", "threads")
+"""The flags that apply to the block reader; every other training flag is refused with it."""
+NOT_READER = ("pretrained", "target", "max_train_per_group", "mask_weight", "loader_workers", "device")
+"""The training flags of the end-to-end networks that the block reader refuses."""
+
+
 def run(args: argparse.Namespace) -> int:
     """Train and evaluate a network as the flags say, and print its test accuracy."""
+    if args.model == READER:
+        return run_reader(args)
     from teeter.learn.training import TrainConfig, end_distributed, train_and_evaluate
 
     config = TrainConfig(
@@ -85,6 +94,46 @@ def run(args: argparse.Namespace) -> int:
     finally:
         end_distributed()
     if ev:
+        _print_test(ev, args.out)
+    return 0
+
+
+def run_reader(args: argparse.Namespace) -> int:
+    """Train the block reader and score its readings, judged by statics, on the test half."""
+    from teeter.learn.reader import train_reader
+    from teeter.learn.reader_config import ReaderConfig
+    from teeter.learn.reader_judge import evaluate_reader
+
+    other = [
+        n for n in NOT_READER if not isinstance(getattr(args, n), Default) and getattr(args, n) is not None
+    ]
+    if other:
+        takes = ", ".join(_flag(n) for n in (*READER_FLAGS, "mirror"))
+        raise UsageError(f"{', '.join(map(_flag, other))}: not for --model reader, which takes {takes}")
+    mirror = given(args, "mirror").get("mirror", "flip")
+    if mirror == "render":
+        raise UsageError(
+            "--mirror render: not for --model reader, which mirrors by flipping (flip) or not (off)"
+        )
+    config = ReaderConfig(
+        data=args.data,
+        out=args.out,
+        train_groups=groups_arg(args.train_groups),
+        mirror=not args.no_mirror and mirror == "flip",
+        **given(args, *READER_FLAGS),
+    )
+    train_reader(config, resume=args.resume, progress=not args.quiet)
+    ev = evaluate_reader(args.out, args.data, groups_arg(args.test_groups) or config.train_groups)
+    _print_test(ev, args.out)
+    return 0
+
+
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def _print_test(ev: dict, out: str) -> None:
+    if ev:
         from teeter.judge.scoring import against_group_constants
 
         m = ev["pooled"]
@@ -94,9 +143,8 @@ def run(args: argparse.Namespace) -> int:
             f"test accuracy {100 * m['accuracy']:.1f}% (95% CI {100 * lo:.1f}-{100 * hi:.1f}, n={m['n']}); "
             f"constant predictor (each test group's majority) {100 * k['accuracy']:.1f}%, "
             f"{_verdict(k)}; ROC-AUC "
-            f"{m['roc_auc'] if m['roc_auc'] is None else round(m['roc_auc'], 3)} -> {args.out}"
+            f"{m['roc_auc'] if m['roc_auc'] is None else round(m['roc_auc'], 3)} -> {out}"
         )
-    return 0
 
 
 def _verdict(test: dict) -> str:

@@ -26,6 +26,8 @@ from teeter.learn.checkpoints import resolve_model
 from teeter.learn.devices import autocast, pick_device, set_cpu_threads
 from teeter.learn.foldercache import read_picture
 from teeter.learn.networks import StabilityNet, build_model
+from teeter.learn.reader import ReaderNet
+from teeter.learn.reader_config import READER
 from teeter.learn.trainconfig import TrainError
 
 
@@ -65,8 +67,8 @@ class TrainedModel:
     ``net, info = load_model(...)`` still unpacks it as the (network, record) pair it once was.
     """
 
-    net: StabilityNet | EnsembleNet
-    """The network (or an ensemble's members as one), in eval mode on :attr:`device`."""
+    net: StabilityNet | EnsembleNet | ReaderNet
+    """The network (an ensemble's members as one; a block reader), in eval mode on :attr:`device`."""
     info: dict[str, Any]
     """The checkpoint's record: ``model_info``, ``size``, ``epoch``, ``path`` and, for a shipped
     model, ``card`` (its ``checkpoints.json`` entry: accuracy beside the constant predictor, the
@@ -98,6 +100,13 @@ class TrainedModel:
                 )
             if x.is_floating_point():
                 x = x.clamp(0, 1).mul(255).round().to(torch.uint8)
+            if isinstance(self.net, ReaderNet):
+                from teeter.learn.reader_judge import judge_pictures
+
+                rows = judge_pictures(
+                    self.net, self.info["model_info"], x, [f"image-{i}" for i in range(len(x))]
+                )
+                return np.array([r["p_fall"] for r in rows], dtype=np.float64)
             return predict_tensor(self.net, x, self.device)
         rows, _ = predict_with_model(self, [images] if isinstance(images, (str, Path)) else list(images))
         return np.array([r["p_fall"] for r in rows], dtype=np.float64)
@@ -175,11 +184,13 @@ def _load_ensemble(folder: Path, spec: str, device: str | torch.device) -> Train
     return TrainedModel(net, meta, loaded[0].size, spec, torch.device(device))
 
 
-def _network(info: dict[str, Any]) -> StabilityNet | EnsembleNet:
+def _network(info: dict[str, Any]) -> StabilityNet | EnsembleNet | ReaderNet:
     """An untrained network of the kind a checkpoint's ``model_info`` records (an ensemble's
     ``members`` each built so), for its saved weights to be loaded into."""
     if info["model"] == "ensemble":
         return EnsembleNet([_network(m) for m in info["members"]])
+    if info["model"] == READER:
+        return ReaderNet(info["size"], info["width"], info["slots"])
     return build_model(info["model"], pretrained=False, target=info.get("target", "label"))[0]
 
 
@@ -265,6 +276,7 @@ def predict(
     *,
     device: str = "cpu",
     masks: str | Path | None = None,
+    blocks: str | Path | None = None,
 ) -> list[dict[str, Any]]:
     """p_fall for picture files (``teeter.predict``): one row per picture, ``{"image", "p_fall",
     "falls"}``, as ``teeter predict`` prints them, after checking every one can be read (so
@@ -281,9 +293,12 @@ def predict(
     With ``masks`` (a folder), a model trained with a fall mask (``target`` mask or both) also
     writes ``masks/<image stem>.fall.png``: the fall probability of each pixel as grey 0-255,
     resized bilinearly to the picture's own size; each row then names its ``mask``.
+    A block reader (``teeter train --model reader``) answers from the blocks it reads, judged by
+    physics (:mod:`teeter.learn.reader_judge`); each row also gives ``n_blocks``, and with
+    ``blocks`` (a folder) names ``blocks``, the read tower written as ``<image stem>.scene.json``.
     """
     paths = [str(images)] if isinstance(images, (str, Path)) else [str(i) for i in images]
-    return predict_with_model(model, paths, device, masks)[0]
+    return predict_with_model(model, paths, device, masks, blocks)[0]
 
 
 def predict_images(
@@ -294,13 +309,25 @@ def predict_images(
 
 
 def predict_with_model(
-    model: str | Path | TrainedModel, images: list[str], device: str = "cpu", masks: str | Path | None = None
+    model: str | Path | TrainedModel,
+    images: list[str],
+    device: str = "cpu",
+    masks: str | Path | None = None,
+    blocks: str | Path | None = None,
 ) -> tuple[list[dict[str, Any]], dict[str, Any]]:
     """(:func:`predict_images`' rows, the model's record from :func:`load_model`: model_info, size,
     epoch and the checkpoint's path), for outputs that record which model answered."""
     set_cpu_threads(None)
     loaded = model if isinstance(model, TrainedModel) else load_model(model, pick_device(device))
     net, meta, dev, spec = loaded.net, loaded.info, loaded.device, loaded.spec
+    reader = isinstance(net, ReaderNet)
+    if blocks is not None and not reader:
+        raise TrainError(f"`blocks` needs a block reader (teeter train --model reader); {spec} is not one")
+    if blocks is not None:
+        from teeter.base.files import writable_folder
+
+        writable_folder(blocks, "blocks")
+        _distinct_stems(images, blocks, ".scene.json")
     if masks is not None:
         _check_masks_out(net, spec, images, masks)
     size = loaded.size
@@ -317,6 +344,11 @@ def predict_with_model(
         )
     _warn_about_pictures(spec, images)
     tensors = [x for x, _ in read]
+    if reader:
+        from teeter.learn.reader_judge import judge_pictures
+
+        stack = torch.stack(tensors) if tensors else torch.zeros((0, 3, size, size), dtype=torch.uint8)
+        return judge_pictures(net, meta["model_info"], stack, images, blocks=blocks), meta
     p = predict_tensor(net, torch.stack(tensors), dev) if tensors else np.zeros(0)
     rows = [
         {"image": str(path), "p_fall": round(float(q), 6), "falls": bool(q >= 0.5)}
@@ -394,12 +426,17 @@ def _check_masks_out(net: StabilityNet, model: str | Path, images: list[str], ma
             "trained with teeter train --target both (or mask)"
         )
     writable_folder(masks, "masks")
+    _distinct_stems(images, masks, ".fall.png")
+
+
+def _distinct_stems(images: list[str], folder: str | Path, suffix: str) -> None:
+    """TrainError if two pictures would write the same ``<stem><suffix>`` file in ``folder``."""
     stems: dict[str, str] = {}
     for path in images:
         stem = Path(path).stem
         if stem in stems:
             raise TrainError(
-                f"{stems[stem]} and {path} would both write {stem}.fall.png in {masks}; give pictures "
+                f"{stems[stem]} and {path} would both write {stem}{suffix} in {folder}; give pictures "
                 "distinct names"
             )
         stems[stem] = path

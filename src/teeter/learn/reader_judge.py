@@ -1,0 +1,126 @@
+"""A block reader put to use: its readings judged, per picture and over a dataset's split.
+
+:func:`judge_pictures` gives p_fall for pictures as ``teeter predict`` prints it (and, with
+``blocks``, writes each picture's read tower as a scene file ``teeter simulate`` reads);
+:func:`evaluate_reader` scores a run on a split of a dataset, beside what the reading got right
+(block count, centre and size errors against the stored geometry), into predictions.csv and
+eval.json, as :func:`teeter.learn.training.evaluate` does for the end-to-end networks.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+import torch
+
+from teeter.base.files import atomic_path, atomic_write
+from teeter.base.json_files import MadeBy, write_results
+from teeter.data.datafolder import load_card, load_index
+from teeter.judge.readings import JUDGES, judge_reading, match_blocks, reading_errors
+from teeter.judge.scoring import score_predictions
+from teeter.judge.visibility import scene_camera
+from teeter.learn.foldercache import load_images, select_rows
+from teeter.learn.reader import ReaderNet, Reading, load_reader, read
+from teeter.learn.trainconfig import TrainError
+from teeter.scene.camera import Camera
+from teeter.scene.readout import scene_view
+from teeter.scene.tower import scene_from_dict
+
+
+def judged(
+    reading: Reading, info: dict[str, Any], key: str, judge: str = "statics", view: Any = None
+) -> float:
+    """p_fall of one reading: the noisy observer with the reader's own error as its noise."""
+    scene = reading.scene(Camera(**info["camera"]), view)
+    if not scene.blocks:
+        return 0.0
+    sigma = float(info.get("sigma") or 0.0)
+    samples = int(info.get("samples", 1)) if sigma > 0 else 1
+    return judge_reading(
+        scene, sigma=sigma, samples=samples, seed=int(info.get("seed", 0)), key=key, judge=judge
+    ).p_fall
+
+
+def judge_pictures(
+    net: ReaderNet,
+    info: dict[str, Any],
+    images: torch.Tensor,
+    paths: Sequence[str],
+    *,
+    judge: str = "statics",
+    blocks: str | Path | None = None,
+) -> list[dict[str, Any]]:
+    """``{"image", "p_fall", "falls", "n_blocks"}`` per picture (and ``blocks``, the scene file
+    written under the folder ``blocks``, named for the picture's stem), as ``teeter predict`` prints."""
+    rows = []
+    for path, reading in zip(paths, read(net, images), strict=True):
+        p = judged(reading, info, Path(path).stem, judge)
+        row: dict[str, Any] = {"image": str(path), "p_fall": round(p, 6), "falls": bool(p >= 0.5)}
+        row["n_blocks"] = len(reading.fields)
+        if blocks is not None:
+            scene = reading.scene(Camera(**info["camera"]))
+            target = Path(blocks) / f"{Path(path).stem}.scene.json"
+            target.parent.mkdir(parents=True, exist_ok=True)
+            atomic_write(target, (scene.to_json() + "\n").encode())
+            row["blocks"] = str(target)
+        rows.append(row)
+    return rows
+
+
+def evaluate_reader(
+    run: str | Path,
+    data: str | Path,
+    groups: tuple[str, ...] | None = None,
+    *,
+    split: str = "test",
+    judge: str = "statics",
+    write: bool = True,
+) -> dict[str, Any]:
+    """Score the reader in ``run`` on ``split`` of ``groups`` (None: the groups it trained on):
+    stability from its readings, and the readings against the stored geometry (each lifted through
+    its picture's own view, so errors are in metres). Writes predictions.csv and eval.json."""
+    if judge not in JUDGES:
+        raise TrainError(f"unknown judge {judge!r}; choose one of: {', '.join(JUDGES)}")
+    net, info = load_reader(run)
+    groups = groups or (tuple(info["train_groups"]) if info.get("train_groups") else None)
+    rows = select_rows(load_index(data), groups, split).reset_index(drop=True)
+    if rows.empty:
+        raise TrainError(f"no {split} scenes in {data} for groups {groups}")
+    card_camera = load_card(data)["parameters"]["camera"]
+    readings = read(net, load_images(data, rows, info["size"]))
+    preds, matches = [], []
+    for row, reading in zip(rows.itertuples(index=False), readings, strict=True):
+        truth = scene_from_dict(json.loads(row.scene), check=False)
+        cam = scene_camera(truth, card_camera)
+        got = reading.scene(cam, scene_view(truth, cam))
+        matches.append(match_blocks(truth, got))
+        preds.append(
+            {
+                "scene_id": row.scene_id,
+                "group": row.group,
+                "stable": bool(row.stable),
+                "p_fall": judged(reading, info, row.scene_id, judge),
+                "n_read": len(reading.fields),
+            }
+        )
+    frame = pd.DataFrame(preds)
+    out = {
+        "model": "reader",
+        "size": info["size"],
+        "best_epoch": info["epoch"],
+        "split": split,
+        "judge": judge,
+        "sigma": info.get("sigma"),
+        **score_predictions(frame),
+        "reading": reading_errors(matches, list(frame["group"])),
+    }
+    made = MadeBy.now(None, {"run": str(run), "data": str(data), "groups": groups, "split": split}, "torch")
+    if write:
+        with atomic_path(Path(run) / "predictions.csv") as tmp:
+            frame.to_csv(tmp, index=False, float_format="%.6f")
+        write_results(Path(run) / "eval.json", out, made)
+    return made.stamp(out)
