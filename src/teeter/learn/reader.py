@@ -3,20 +3,23 @@
 The paper's model-based route ("recover the 3D scene, then simulate") joined from parts teeter has:
 a CNN reads each block out of the picture in the camera's terms (:mod:`teeter.scene.readout`: where
 its centre lies in the frame, its depth relative to the tower's centre, how large it looks along
-each world axis), one of :attr:`ReaderConfig.slots` slots per block with a presence logit, plus the
-camera's distance; the slots are matched to the true blocks by the Hungarian algorithm (the set has
-no order) and trained on the dataset's stored geometry, from scratch. A reading is lifted to world
-boxes through the picture's camera, set down as the samplers build towers (:func:`settle`), and
-judged by the noisy observer of Battaglia et al. 2013 with the reader's own error as its noise
-(:func:`teeter.judge.readings.judge_reading`): p_fall is the share of perceptual samples the analytic
-statics judge (or an engine) finds falling.
+each world axis), trained from scratch on the dataset's stored geometry. It reads as CenterNet
+(Zhou et al. 2019, "Objects as Points") detects: on a grid of cells half the picture's size, a
+heat map peaks at each block's centre and the peak's cell says where in it the centre lies and the
+block's depth and extents, so blocks are read in any number and order, each where it is seen.
+A reading is lifted to world boxes through the picture's camera, set down as the samplers build
+towers (:func:`teeter.scene.readout.settle`), and judged by the noisy observer of Battaglia et al.
+2013 with the reader's own error as its noise (:func:`teeter.judge.readings.judge_reading`): p_fall
+is the share of perceptual samples the analytic statics judge (or an engine) finds falling.
 
 The network (:class:`ReaderNet`): the picture with two position planes (CoordConv: where a block
-is decides whether it overhangs), a stride-1 stem and four stride-2 stages of two 3x3 convolutions
-each, a 1x1 squeeze and two dense layers to the slots. Training (:func:`train_reader`) is seeded and
-deterministic on CPU: AdamW with cosine decay, every epoch checkpointed (last.pt, with the
-optimiser's and the shuffle's state, so ``resume`` ends with the weights of an unbroken run), the
-epoch kept (best.pt) the one with the lowest validation loss on a share of the training split.
+is decides whether it overhangs), a stride-1 stem, four stride-2 stages and a feature pyramid back
+up to the grid, a head of :data:`OUTPUTS` maps, and the camera's distance from the coarsest stage.
+Training (:func:`train_reader`) is seeded and deterministic on CPU: AdamW with cosine decay, every
+epoch checkpointed (last.pt, with the optimiser's and the shuffle's state, so ``resume`` ends with
+the weights of an unbroken run), the epoch kept (best.pt) the one with the lowest validation loss
+on a share of the training split, whose readings then also choose the heat threshold and the
+observer's noise.
 """
 
 from __future__ import annotations
@@ -48,7 +51,11 @@ from teeter.scene.tower import Block, Scene
 
 N_FIELDS = len(FIELDS)
 OUTPUTS = 1 + N_FIELDS
-"""Per slot: a presence logit and the :data:`teeter.scene.readout.FIELDS`, normalised."""
+"""Per cell: the logit of holding a block's centre, the centre's offset in the cell (2) and the
+block's log depth and apparent extents (:data:`teeter.scene.readout.FIELDS` but u and v), normalised."""
+THRESHOLD = 0.3
+"""A cell whose heat is a local peak at least this high holds a block; training replaces it with
+the threshold that reads the right block count most often on its validation share."""
 
 
 def scene_of(text: str) -> Scene:
@@ -92,77 +99,115 @@ def tower_targets(rows: pd.DataFrame, camera: dict[str, Any], slots: int) -> Tar
 
 
 class ReaderNet(nn.Module):
-    """Pictures (uint8 N x 3 x S x S) in; per slot a presence logit and the normalised fields,
-    and the log camera distance, out (:meth:`forward` -> (N x slots x 7, N))."""
+    """Pictures (uint8 N x 3 x S x S) in; on a grid of S/2 x S/2 cells, each cell's logit of holding
+    a block's centre and that block's offset in the cell, log depth and apparent extents
+    (normalised), plus the log camera distance, out (:meth:`forward` -> (N x 7 x G x G, N))."""
 
     has_masks = False
 
     def __init__(self, size: int, width: int, slots: int) -> None:
         super().__init__()
         self.size, self.width, self.slots = size, width, slots
-        chans = [width, 2 * width, 4 * width, 8 * width, 8 * width]
-        layers: list[nn.Module] = [*_conv(5, chans[0], 1)]
-        for a, b in zip(chans, chans[1:], strict=False):
-            layers += [*_conv(a, b, 2), *_conv(b, b, 1)]
-        layers += [nn.Conv2d(chans[-1], 32, 1), nn.ReLU()]
-        self.features = nn.Sequential(*layers)
-        cells = (size // 16) ** 2
-        self.head = nn.Sequential(
-            nn.Flatten(), nn.Linear(32 * cells, 512), nn.ReLU(), nn.Linear(512, slots * OUTPUTS + 1)
+        w = width
+        self.stem = nn.Sequential(*_conv(5, w, 1))
+        self.down = nn.ModuleList(
+            nn.Sequential(*_conv(a, b, 2), *_conv(b, b, 1))
+            for a, b in ((w, 2 * w), (2 * w, 4 * w), (4 * w, 8 * w), (8 * w, 8 * w))
         )
+        self.lateral = nn.ModuleList(nn.Conv2d(c, 2 * w, 1) for c in (2 * w, 4 * w, 8 * w, 8 * w))
+        self.smooth = nn.ModuleList(nn.Sequential(*_conv(2 * w, 2 * w, 1)) for _ in range(3))
+        self.head = nn.Sequential(*_conv(2 * w, 2 * w, 1), nn.Conv2d(2 * w, OUTPUTS, 1))
+        self.far = nn.Linear(8 * w, 1)
+        nn.init.constant_(self.head[-1].bias[0], -2.0)
         self.register_buffer("mean", torch.zeros(N_FIELDS))
         self.register_buffer("std", torch.ones(N_FIELDS))
         self.register_buffer("distance", torch.zeros(2))
-        """Mean and spread of the log camera distance over the training pictures."""
+        self.register_buffer("threshold", torch.tensor(THRESHOLD))
         ramp = torch.linspace(-1, 1, size)
         self.register_buffer(
             "planes", torch.stack([ramp.expand(size, size), ramp[:, None].expand(size, size)])
         )
 
+    @property
+    def grid(self) -> int:
+        return self.size // 2
+
     def forward(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         x = (images.float() / 255 - 0.5) / 0.25
-        x = torch.cat([x, self.planes.expand(len(x), -1, -1, -1)], 1)
-        out = self.head(self.features(x))
-        return out[:, :-1].reshape(len(x), self.slots, OUTPUTS), out[:, -1]
+        x = self.stem(torch.cat([x, self.planes.expand(len(x), -1, -1, -1)], 1))
+        levels = []
+        for stage in self.down:
+            x = stage(x)
+            levels.append(x)
+        top = self.lateral[-1](levels[-1])
+        for k in (2, 1, 0):
+            up = nn.functional.interpolate(top, size=levels[k].shape[-2:], mode="nearest")
+            top = self.smooth[k](up + self.lateral[k](levels[k]))
+        return self.head(top), self.far(levels[-1].mean((2, 3))).squeeze(-1)
 
 
 def _conv(a: int, b: int, stride: int) -> list[nn.Module]:
     return [nn.Conv2d(a, b, 3, stride, 1, bias=False), nn.BatchNorm2d(b), nn.ReLU()]
 
 
-def match(pred: np.ndarray, fields: np.ndarray, present: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
-    """For each picture, (slot indices, block indices) pairing the predicted slots (N x slots x 6,
-    normalised) with the true blocks (the present rows of ``fields``) at the least total L1 cost."""
-    from scipy.optimize import linear_sum_assignment
+SPLAT = 1.0
+"""Spread (cells) of the Gaussian each block centre is splatted with in the target heat map."""
 
-    out = []
-    for p, f, m in zip(pred, fields, present, strict=True):
-        true = f[m]
-        cost = np.abs(p[:, None, :] - true[None, :, :]).sum(-1)
-        slots, blocks = linear_sum_assignment(cost)
-        out.append((slots, blocks))
-    return out
+
+def dense_targets(fields: torch.Tensor, present: torch.Tensor, grid: int) -> dict[str, torch.Tensor]:
+    """The heat map a reader is trained to draw (N x G x G: 1 at each block centre's cell, a
+    Gaussian around it) and, per block kept, its cell, in-cell offset and fields. Of two blocks whose
+    centres fall in one cell the nearer (the one seen) is kept."""
+    n, k, _ = fields.shape
+    col = (fields[..., 0] + 1) / 2 * grid
+    row = (1 - fields[..., 1]) / 2 * grid
+    cx = col.floor().clamp(0, grid - 1)
+    cy = row.floor().clamp(0, grid - 1)
+    cell = (cy * grid + cx).long()
+    keep = present.clone()
+    depth = fields[..., 2]
+    for b in range(n):
+        seen: dict[int, int] = {}
+        for j in torch.nonzero(present[b]).flatten().tolist():
+            c = int(cell[b, j])
+            if c in seen:
+                other = seen[c]
+                loser = j if depth[b, j] > depth[b, other] else other
+                keep[b, loser] = False
+                seen[c] = other if loser == j else j
+            else:
+                seen[c] = j
+    centres = torch.arange(grid, dtype=fields.dtype) + 0.5
+    dx = centres.view(1, 1, 1, grid) - col.view(n, k, 1, 1)
+    dy = centres.view(1, 1, grid, 1) - row.view(n, k, 1, 1)
+    splat = torch.exp(-(dx**2 + dy**2) / (2 * SPLAT**2)) * keep.view(n, k, 1, 1)
+    heat = splat.amax(1) if k else torch.zeros((n, grid, grid))
+    b, j = torch.nonzero(keep, as_tuple=True)
+    heat.view(n, -1)[b, cell[b, j]] = 1.0
+    offset = torch.stack([col - cx, row - cy], -1)
+    return {"heat": heat, "keep": keep, "cell": cell, "offset": offset}
 
 
 def reader_loss(
     net: ReaderNet, images: torch.Tensor, fields: torch.Tensor, present: torch.Tensor, log_d: torch.Tensor
 ) -> torch.Tensor:
-    """The set loss: L1 of the matched slots' fields, presence cross-entropy, L1 of the distance."""
-    slots, dist = net(images)
-    norm = (fields - net.mean) / net.std
-    pairs = match(slots[..., 1:].detach().numpy(), norm.numpy(), present.numpy())
-    target_present = torch.zeros(slots.shape[:2])
-    field_loss = slots.new_zeros(())
-    count = 0
-    for i, (s, b) in enumerate(pairs):
-        real = norm[i][present[i]]
-        field_loss = field_loss + (slots[i, s, 1:] - real[b]).abs().sum()
-        target_present[i, s] = 1.0
-        count += len(s)
-    field_loss = field_loss / max(count, 1) / N_FIELDS
-    presence = nn.functional.binary_cross_entropy_with_logits(slots[..., 0], target_present)
+    """CenterNet's loss: the penalty-reduced focal loss of the heat map, L1 of each kept block's
+    offset and normalised fields at its centre's cell, L1 of the normalised camera distance."""
+    maps, dist = net(images)
+    t = dense_targets(fields, present, net.grid)
+    p = torch.sigmoid(maps[:, 0]).clamp(1e-4, 1 - 1e-4)
+    pos = t["heat"] >= 1.0
+    focal = torch.where(
+        pos, -torch.log(p) * (1 - p) ** 2, -torch.log(1 - p) * p**2 * (1 - t["heat"]) ** 4
+    ).sum()
+    count = max(int(t["keep"].sum()), 1)
+    b, j = torch.nonzero(t["keep"], as_tuple=True)
+    cells = t["cell"][b, j]
+    at = maps[:, 1:].flatten(2)[b, :, cells]
+    want = torch.cat([t["offset"][b, j], ((fields - net.mean) / net.std)[b, j][:, 2:]], -1)
+    regress = (at - want).abs().sum() / count / want.shape[-1] if len(b) else maps.new_zeros(())
     d_norm = (log_d - net.distance[0]) / net.distance[1]
-    return field_loss + presence + (dist - d_norm).abs().mean()
+    return focal / count + regress + (dist - d_norm).abs().mean()
 
 
 def mirror_batch(images: torch.Tensor, fields: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -310,7 +355,9 @@ def train_reader(
             break
     best_ckpt = torch.load(run / "best.pt", map_location="cpu", weights_only=True)
     net.load_state_dict(best_ckpt["model_state"])
+    net.threshold.fill_(choose_threshold(net, val_t[0], val_t[2]))
     sigma = horizontal_error(net, val, camera, val_t[0])
+    best_ckpt["model_state"] = net.state_dict()
     best_ckpt["model_info"]["sigma"] = sigma
     atomic_torch_save(best_ckpt, run / "best.pt")
     write_json(run / "config.json", {**record, "best": best, "sigma": sigma, "history": history})
@@ -359,21 +406,45 @@ class Reading:
 
 
 @torch.no_grad()
-def read(net: ReaderNet, images: torch.Tensor, batch: int = 256, threshold: float = 0.5) -> list[Reading]:
-    """The :class:`Reading` of each picture (uint8 N x 3 x S x S at the net's size)."""
+def read(
+    net: ReaderNet, images: torch.Tensor, batch: int = 256, threshold: float | None = None
+) -> list[Reading]:
+    """The :class:`Reading` of each picture (uint8 N x 3 x S x S at the net's size): the peaks of its
+    heat map (3 x 3 local maxima at least ``threshold``, None: the net's own), at most ``slots``."""
     net.eval()
+    cut = float(net.threshold) if threshold is None else threshold
+    g = net.grid
     out: list[Reading] = []
     for i in range(0, len(images), batch):
-        slots, dist = net(images[i : i + batch])
-        prob = torch.sigmoid(slots[..., 0]).numpy()
-        fields = (slots[..., 1:] * net.std + net.mean).numpy()
-        fields[..., 3:] = np.maximum(fields[..., 3:], 1e-3)
+        maps, dist = net(images[i : i + batch])
+        heat = torch.sigmoid(maps[:, 0])
+        peak = (heat == nn.functional.max_pool2d(heat[:, None], 3, 1, 1)[:, 0]) & (heat >= cut)
         metres = torch.exp(dist * net.distance[1] + net.distance[0]).numpy()
-        for p, f, d in zip(prob, fields, metres, strict=True):
-            keep = p >= threshold
-            order = np.argsort(-f[keep][:, 1], kind="stable")
-            out.append(Reading(f[keep][order], p[keep][order], float(d)))
+        for m, h, pk, d in zip(maps, heat, peak, metres, strict=True):
+            cells = torch.nonzero(pk.flatten()).flatten()
+            cells = cells[torch.argsort(-h.flatten()[cells], stable=True)][: net.slots]
+            cy, cx = cells // g, cells % g
+            reg = m[1:].flatten(1)[:, cells].T
+            col, row = cx + reg[:, 0], cy + reg[:, 1]
+            rest = reg[:, 2:] * net.std[2:] + net.mean[2:]
+            fields = torch.cat([(col / g * 2 - 1)[:, None], (1 - row / g * 2)[:, None], rest], 1).numpy()
+            fields[:, 3:] = np.maximum(fields[:, 3:], 1e-3)
+            prob = h.flatten()[cells].numpy()
+            order = np.argsort(-fields[:, 1], kind="stable")
+            out.append(Reading(fields[order].astype(float), prob[order].astype(float), float(d)))
     return out
+
+
+CUTS = tuple(round(0.1 + 0.05 * k, 2) for k in range(13))
+"""The heat thresholds :func:`choose_threshold` tries (0.1 to 0.7)."""
+
+
+def choose_threshold(net: ReaderNet, images: torch.Tensor, present: torch.Tensor) -> float:
+    """The threshold of :data:`CUTS` whose readings of validation pictures most often count their
+    towers' blocks right (the lowest of those tied)."""
+    want = present.sum(1).numpy()
+    right = [np.mean(np.array([len(r.fields) for r in read(net, images, threshold=c)]) == want) for c in CUTS]
+    return CUTS[int(np.argmax(right))]
 
 
 def horizontal_error(
