@@ -30,12 +30,12 @@ class ReaderConfig:
     """Groups trained on (None: every group of the dataset)."""
     size: int = 64
     """Input size in px; pictures are resized to it."""
-    epochs: int = 40
+    epochs: int = 30
     batch_size: int = 64
     lr: float = 2e-3
     weight_decay: float = 1e-4
-    width: int = 32
-    """Channels of the first convolution; each of the four stages after doubles it up to 8x."""
+    width: int = 16
+    """Channels of the stem; the four stride-2 stages have 2, 4, 8 and 8 times as many, the pyramid 2."""
     slots: int = 14
     """How many blocks the reader can name in one picture (at least the most in any training tower)."""
     val_fraction: float = 0.1
