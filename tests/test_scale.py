@@ -551,10 +551,15 @@ def test_torchrun_two_processes_on_uneven_shards_step_together_and_resume_exactl
     driver.write_text(DRIVER)
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     for name, how in (("whole", "whole"), ("resumed", "first"), ("resumed", "rest")):
+        logs = tmp_path / f"logs-{how}"
         cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2"]
+        cmd += ["--log-dir", str(logs), "--redirects", "3"]
         cmd += [str(driver), str(tmp_path / "s"), str(tmp_path / name), how]
         done = subprocess.run(cmd, capture_output=True, text=True, timeout=240, env=env)
-        assert done.returncode == 0, done.stderr[-2000:]
+        ranks = "".join(
+            f"--- {p.relative_to(logs)}\n{p.read_text()[-1500:]}" for p in sorted(logs.rglob("std*.log"))
+        )
+        assert done.returncode == 0, f"{how}: {done.stderr[-1500:]}\n{ranks}"
     rec = json.loads((tmp_path / "whole" / "config.json").read_text())
     assert rec["world_size"] == 2 and rec["data_kind"] == "shards"
     train = load_index(local).query("split == 'train'")

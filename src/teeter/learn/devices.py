@@ -88,12 +88,21 @@ def end_distributed() -> None:
 
     A process that exits with its gloo group alive can abort in interpreter shutdown
     (pytorch/pytorch#179291). The group outlives each :func:`teeter.learn.training.train` call, so that
-    several runs in one torchrun process share it; the command line ends it once, at the end.
+    several runs in one torchrun process share it; the command line ends it once, at the end. Whatever
+    still holds the group (a DistributedDataParallel wrapper left in a reference cycle) is collected
+    first, and every rank waits for the others, so no rank tears its connections down while a peer
+    still uses them; a rank that was seen to abort at exit once in about 50 two-rank runs under load
+    (``terminate called without an active exception``) did so with neither.
     """
+    import gc
+
     import torch.distributed as dist
 
     if dist.is_available() and dist.is_initialized():
+        gc.collect()
+        dist.barrier()
         dist.destroy_process_group()
+        gc.collect()
 
 
 def autocast(device: torch.device) -> Any:

@@ -196,8 +196,12 @@ def train(
             break
     bar.close()
     if dist.world > 1:
+        import gc
+
         import torch.distributed as tdist
 
+        del net
+        gc.collect()
         tdist.barrier()
     best = learner.best
     return TrainResult(run, best["epoch"], best["val_accuracy"], learner.history, time.time() - t_start, dist)
