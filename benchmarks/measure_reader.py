@@ -60,6 +60,31 @@ def truth_judge(data: str, groups: list[str]) -> dict[str, dict[str, Any]]:
     return out
 
 
+def validation_cut(run: str, data: str, samples: int | None, workers: int) -> tuple[float, float]:
+    """The p_fall cut most accurate on the validation share the reader held out of the training half
+    (carved as training carved it, its readings judged as the test half's are), and that accuracy."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    from teeter.learn.foldercache import carve_validation, load_images, select_rows
+    from teeter.learn.reader import load_reader, read
+    from teeter.learn.reader_judge import judged
+
+    record = json.loads((Path(run) / "config.json").read_text())["config"]
+    groups = tuple(record["train_groups"]) if record.get("train_groups") else None
+    rows = select_rows(load_index(data), groups, "train").reset_index(drop=True)
+    _, val = carve_validation(rows, record["val_fraction"], record["seed"])
+    net, info = load_reader(run)
+    readings = read(net, load_images(data, val, info["size"]))
+    keys = list(val["scene_id"])
+    with ProcessPoolExecutor(workers) as pool:
+        p_fall = np.array(list(pool.map(judged, readings, [info] * len(keys), keys, ["statics"] * len(keys),
+                                        [samples] * len(keys), chunksize=32)))  # fmt: skip
+    stable = val["stable"].astype(bool).to_numpy()
+    cuts = np.round(np.arange(0.05, 0.96, 0.05), 2)
+    right = [float(np.mean((p_fall >= c) != stable)) for c in cuts]
+    return float(cuts[int(np.argmax(right))]), max(right)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--run", required=True)
@@ -69,11 +94,22 @@ def main() -> None:
     )
     ap.add_argument("--command", action="append", default=[], help="a command that made RUN (repeatable)")
     ap.add_argument("--json", required=True)
+    ap.add_argument(
+        "--samples", type=int, default=None, help="observer samples per tower (default: the run's)"
+    )
+    ap.add_argument("--workers", type=int, default=1)
     args = ap.parse_args()
 
-    ev = evaluate_reader(args.run, args.data)
+    ev = evaluate_reader(args.run, args.data, samples=args.samples, workers=args.workers)
     groups = list(ev["groups"])
     reader = {g: cell(m) for g, m in ev["groups"].items()}
+    cut, val_acc = validation_cut(args.run, args.data, args.samples, args.workers)
+    preds = pd.read_csv(Path(args.run) / "predictions.csv")
+    at_cut = {
+        g: cell(metrics(d["stable"].astype(bool).to_numpy(), (d["p_fall"].to_numpy() >= cut).astype(float)))
+        for g, d in preds.groupby("group", sort=False)
+    }
+    at_cut = {g: at_cut[g] for g in groups}
     truth = truth_judge(args.data, groups)
     record = json.loads((Path(args.run) / "config.json").read_text())
     card = load_card(args.data)
@@ -90,6 +126,14 @@ def main() -> None:
         "data_parameters": card["parameters"],
         "general": reader,
         "general_pooled": means(reader),
+        "general_at_validation_cut": {
+            "cut": cut,
+            "validation_accuracy": val_acc,
+            "note": "falls where p_fall >= cut, the cut of 0.05-0.95 most accurate on the reader's own "
+            "validation share of the training half (its readings judged the same way)",
+            "general": at_cut,
+            "general_pooled": means(at_cut),
+        },
         "reading": ev["reading"],
         "truth_judge": {"general": truth, "general_pooled": means(truth)},
         "cross": None,
@@ -112,6 +156,7 @@ def main() -> None:
             "constant": {g: reader[g]["majority_accuracy"] for g in groups},
             "reader": {g: reader[g]["accuracy"] for g in groups},
             "reader_bal": {g: reader[g]["balanced_accuracy"] for g in groups},
+            "at_cut": {g: at_cut[g]["accuracy"] for g in groups},
             "truth_judge": {g: truth[g]["accuracy"] for g in groups},
             "cnn": {g: out.get("cnn", {}).get("general", {}).get(g, {}).get("accuracy") for g in groups},
             "centre_mm": {g: ev["reading"]["groups"][g]["centre_error_median_mm"] for g in groups},

@@ -16,7 +16,7 @@ from PIL import Image
 
 from teeter.data.datafolder import read_file
 from teeter.data.dataset import GenerateConfig, generate, get_sim, load_card, load_index
-from teeter.judge.baselines import perceive, sample_rng
+from teeter.judge.baselines import jitter, sample_rng
 from teeter.judge.reading_figure import box_pixels
 from teeter.judge.readings import (
     JUDGES,
@@ -188,7 +188,7 @@ def sample_falls(read: Scene, sigma: float, seed: int, k: int) -> list[bool]:
     seen = settle(read.blocks)
     out = []
     for i in range(k):
-        noisy, _, _ = perceive(seen, sigma, sample_rng(seed, "edge", i))
+        noisy = Scene(jitter(seen, sigma, sample_rng(seed, "edge", i)))
         out.append(not analytic_judge(settle(noisy.blocks)).stable)
     return out
 

@@ -19,7 +19,7 @@ import hashlib
 import json
 import math
 import os
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -153,6 +153,35 @@ def _offenders(blocks: Sequence[Block]) -> set[int]:
     return bad
 
 
+def _drawer(
+    scene: Scene, sigma: float, rng: np.random.Generator, orientation_sigma: float
+) -> Callable[[Block], Block]:
+    """One block's perceptual draw: shifted horizontally by N(0, sigma^2) per axis (along x only
+    for a 2D tower, which stays in its plane), optionally turned about the vertical."""
+    flat = _is_flat(scene)
+
+    def draw(b: Block) -> Block:
+        dx = sigma * rng.standard_normal()
+        dy = 0.0 if flat else sigma * rng.standard_normal()
+        x, y, z = b.position
+        orientation = b.orientation
+        if orientation_sigma > 0:
+            half = orientation_sigma * rng.standard_normal() / 2
+            orientation = _quat_mul((0.0, 0.0, math.sin(half), math.cos(half)), b.orientation)
+        return replace(b, position=(x + dx, y + dy, z), orientation=orientation)
+
+    return draw
+
+
+def jitter(
+    scene: Scene, sigma: float, rng: np.random.Generator, orientation_sigma: float = 0.0
+) -> list[Block]:
+    """The blocks of one perceptual sample as first drawn (:func:`perceive`'s first round, from the
+    same stream), interpenetrations left for the caller: a reading is set down after anyway."""
+    draw = _drawer(scene, sigma, rng, orientation_sigma)
+    return [draw(b) for b in scene.blocks]
+
+
 def perceive(
     scene: Scene,
     sigma: float,
@@ -168,19 +197,8 @@ def perceive(
     that would interpenetrate are re-drawn (up to ``max_redraws`` rounds), then put back where
     they were seen. Returns (scene, blocks re-drawn, blocks put back).
     """
-    flat = _is_flat(scene)
     seen = list(scene.blocks)
-
-    def draw(b: Block) -> Block:
-        dx = sigma * rng.standard_normal()
-        dy = 0.0 if flat else sigma * rng.standard_normal()
-        x, y, z = b.position
-        orientation = b.orientation
-        if orientation_sigma > 0:
-            half = orientation_sigma * rng.standard_normal() / 2
-            orientation = _quat_mul((0.0, 0.0, math.sin(half), math.cos(half)), b.orientation)
-        return replace(b, position=(x + dx, y + dy, z), orientation=orientation)
-
+    draw = _drawer(scene, sigma, rng, orientation_sigma)
     blocks = [draw(b) for b in seen]
     redraws = resets = 0
     for _ in range(max_redraws):

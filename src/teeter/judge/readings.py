@@ -9,8 +9,8 @@ the true tower and judges it:
   how many true blocks were found; :func:`reading_errors` pools those over many towers, per group
   too, as the reader's results report them;
 - :func:`judge_reading` is the noisy-simulation observer of Battaglia et al. 2013 on the reading:
-  perceptual samples of the read blocks (:func:`teeter.judge.baselines.perceive`, its seeded streams
-  :func:`~teeter.judge.baselines.sample_rng`), each set down into a valid scene
+  perceptual samples of the read blocks (:func:`teeter.judge.baselines.jitter`, the IPE's first
+  draw from its seeded streams :func:`~teeter.judge.baselines.sample_rng`), each set down into a valid scene
   (:func:`teeter.scene.readout.settle`) and judged by analytic statics or simulated in an engine.
 
 Every sampler teeter has makes axis-aligned blocks, so sizes are compared as world extents
@@ -29,7 +29,7 @@ import pandas as pd
 from scipy.optimize import linear_sum_assignment
 
 from teeter.base.errors import TeeterError
-from teeter.judge.baselines import perceive, sample_rng
+from teeter.judge.baselines import jitter, sample_rng
 from teeter.physics.engines import ENGINES
 from teeter.physics.simulation import PhysicsParams, simulate
 from teeter.physics.statics import analytic_judge
@@ -217,6 +217,6 @@ def judge_reading(
         return ReadingVerdict(float(_falls(seen, judge, physics)), 1, judge)
     falls = []
     for k in range(samples):
-        noisy, _, _ = perceive(seen, sigma, sample_rng(seed, key, k))
-        falls.append(_falls(settle(noisy.blocks, noisy.meta), judge, physics))
+        noisy = jitter(seen, sigma, sample_rng(seed, key, k))
+        falls.append(_falls(settle(noisy, seen.meta), judge, physics))
     return ReadingVerdict(float(np.mean(falls)), samples, judge)

@@ -32,17 +32,22 @@ from teeter.scene.tower import scene_from_dict
 
 
 def judged(
-    reading: Reading, info: dict[str, Any], key: str, judge: str = "statics", view: Any = None
+    reading: Reading, info: dict[str, Any], key: str, judge: str = "statics", samples: int | None = None
 ) -> float:
-    """p_fall of one reading: the noisy observer with the reader's own error as its noise."""
-    scene = reading.scene(Camera(**info["camera"]), view)
+    """p_fall of one reading: the noisy observer with the reader's own error as its noise, with the
+    reader's number of samples (``samples`` another)."""
+    scene = reading.scene(Camera(**info["camera"]))
     if not scene.blocks:
         return 0.0
     sigma = float(info.get("sigma") or 0.0)
-    samples = int(info.get("samples", 1)) if sigma > 0 else 1
+    samples = (samples or int(info.get("samples", 1))) if sigma > 0 else 1
     return judge_reading(
         scene, sigma=sigma, samples=samples, seed=int(info.get("seed", 0)), key=key, judge=judge
     ).p_fall
+
+
+def _judged(task: tuple[Reading, dict[str, Any], str, str, int | None]) -> float:
+    return judged(*task)
 
 
 def judge_pictures(
@@ -78,11 +83,14 @@ def evaluate_reader(
     *,
     split: str = "test",
     judge: str = "statics",
+    samples: int | None = None,
+    workers: int = 1,
     write: bool = True,
 ) -> dict[str, Any]:
     """Score the reader in ``run`` on ``split`` of ``groups`` (None: the groups it trained on):
     stability from its readings, and the readings against the stored geometry (each lifted through
-    its picture's own view, so errors are in metres). Writes predictions.csv and eval.json."""
+    its picture's own view, so errors are in metres), on ``workers`` processes. Writes
+    predictions.csv and eval.json."""
     if judge not in JUDGES:
         raise TrainError(f"unknown judge {judge!r}; choose one of: {', '.join(JUDGES)}")
     net, info = load_reader(run)
@@ -92,22 +100,28 @@ def evaluate_reader(
         raise TrainError(f"no {split} scenes in {data} for groups {groups}")
     card_camera = load_card(data)["parameters"]["camera"]
     readings = read(net, load_images(data, rows, info["size"]))
-    preds, matches = [], []
-    for row, reading in zip(rows.itertuples(index=False), readings, strict=True):
-        truth = scene_from_dict(json.loads(row.scene), check=False)
+    matches = []
+    for text, reading in zip(rows["scene"], readings, strict=True):
+        truth = scene_from_dict(json.loads(text), check=False)
         cam = scene_camera(truth, card_camera)
-        got = reading.scene(cam, scene_view(truth, cam))
-        matches.append(match_blocks(truth, got))
-        preds.append(
-            {
-                "scene_id": row.scene_id,
-                "group": row.group,
-                "stable": bool(row.stable),
-                "p_fall": judged(reading, info, row.scene_id, judge),
-                "n_read": len(reading.fields),
-            }
-        )
-    frame = pd.DataFrame(preds)
+        matches.append(match_blocks(truth, reading.scene(cam, scene_view(truth, cam))))
+    tasks = [(r, info, key, judge, samples) for r, key in zip(readings, rows["scene_id"], strict=True)]
+    if workers > 1:
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(workers) as pool:
+            p_fall = list(pool.map(_judged, tasks, chunksize=32))
+    else:
+        p_fall = [_judged(t) for t in tasks]
+    frame = pd.DataFrame(
+        {
+            "scene_id": rows["scene_id"],
+            "group": rows["group"],
+            "stable": rows["stable"].astype(bool),
+            "p_fall": p_fall,
+            "n_read": [len(r.fields) for r in readings],
+        }
+    )
     out = {
         "model": "reader",
         "size": info["size"],
@@ -115,10 +129,12 @@ def evaluate_reader(
         "split": split,
         "judge": judge,
         "sigma": info.get("sigma"),
+        "samples": samples or info.get("samples"),
         **score_predictions(frame),
         "reading": reading_errors(matches, list(frame["group"])),
     }
-    made = MadeBy.now(None, {"run": str(run), "data": str(data), "groups": groups, "split": split}, "torch")
+    asked = {"run": str(run), "data": str(data), "groups": groups, "split": split, "samples": samples}
+    made = MadeBy.now(None, asked, "torch")
     if write:
         with atomic_path(Path(run) / "predictions.csv") as tmp:
             frame.to_csv(tmp, index=False, float_format="%.6f")
