@@ -24,6 +24,20 @@ NEEDS = (
 )
 
 
+def run_cli(*args: str) -> subprocess.CompletedProcess:
+    """``python3 -m teeter ARGS`` in a subprocess, its output captured as text."""
+    return subprocess.run([sys.executable, "-m", "teeter", *args], capture_output=True, text=True)
+
+
+def one_line_error(result: subprocess.CompletedProcess, *needles: str) -> None:
+    """The command failed as bad input must: exit status 2 and one line naming each of ``needles``."""
+    assert result.returncode == 2, (result.returncode, result.stderr)
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1, result.stderr
+    for needle in needles:
+        assert needle in lines[0], lines[0]
+
+
 def require_browser() -> None:
     """At the top of a browser test module: skip it, saying why, where chromium or playwright is
     missing; under CI (``TEETER_REQUIRE_BROWSER``) a browser that failed to install is a failure."""

@@ -17,6 +17,7 @@ import pandas as pd
 import pytest
 from PIL import Image
 
+from conftest import one_line_error
 from teeter.data.dataset import DatasetError, GenerateConfig, generate, get_scene, load_card, load_index
 
 GROUPS = ("4B-2D-Uni", "6B-3D-NonUni")
@@ -295,14 +296,6 @@ def test_a_candidate_whose_label_is_no_longer_wanted_is_not_rendered(one_worker)
 
 
 # --- issue 15: a dataset is only ever resumed or extended; bad parameters write nothing --------
-
-
-def one_line_error(result: subprocess.CompletedProcess, *needles: str) -> None:
-    assert result.returncode == 2, (result.returncode, result.stderr)
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1, result.stderr
-    for needle in needles:
-        assert needle in lines[0], lines[0]
 
 
 def tree(folder: Path) -> dict[str, bytes]:

@@ -3,14 +3,14 @@ to boxes, trained on a real tiny dataset, resumed, and put to use through `teete
 reader` and `teeter predict`, judged by statics."""
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 
+from conftest import one_line_error as one_line
+from conftest import run_cli as cli
 from teeter.data.datafolder import load_card, load_index
 from teeter.judge.visibility import scene_camera
 from teeter.physics.statics import analytic_judge
@@ -24,18 +24,6 @@ from teeter.learn.reader import ReaderNet, read, reader_loss, tower_targets, tra
 from teeter.learn.reader_config import ReaderConfig  # noqa: E402
 
 SIZE = 32
-
-
-def cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "teeter", *args], capture_output=True, text=True)
-
-
-def one_line(result: subprocess.CompletedProcess, *needles: str) -> None:
-    assert result.returncode == 2, result.stderr
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1, result.stderr
-    for n in needles:
-        assert n in lines[0], lines[0]
 
 
 def scenes(data: Path) -> tuple[pd.DataFrame, dict]:

@@ -6,14 +6,13 @@ from __future__ import annotations
 import io
 import json
 import math
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 from PIL import Image
 
+from conftest import one_line_error, run_cli
 from teeter.data.datafolder import read_file
 from teeter.data.dataset import GenerateConfig, generate, get_sim, load_card, load_index
 from teeter.judge.baselines import jitter, sample_rng
@@ -37,18 +36,6 @@ LONG = (0.6, 0.2, 0.2)
 def column(shift: float = 0.0) -> Scene:
     """Three long blocks stacked in the plane y = 0, the top one moved ``shift`` (m) along x."""
     return Scene([Block(LONG, (0.0, 0.0, 0.1)), Block(LONG, (0.0, 0.0, 0.3)), Block(LONG, (shift, 0.0, 0.5))])
-
-
-def run_cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "teeter", *args], capture_output=True, text=True)
-
-
-def one_line_error(result: subprocess.CompletedProcess, *needles: str) -> None:
-    assert result.returncode == 2, (result.returncode, result.stderr)
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1, result.stderr
-    for needle in needles:
-        assert needle in lines[0], lines[0]
 
 
 # --- matching ---------------------------------------------------------------------------------
