@@ -226,7 +226,7 @@ class ReaderRun:
     best_epoch: int
     history: list[dict[str, float]]
     sigma: float
-    """The noisy observer's noise (m): the RMS horizontal centre error on the validation share."""
+    """The noisy observer's noise (m): the robust spread of its validation share's horizontal errors."""
 
 
 def _tensors(
@@ -450,8 +450,11 @@ def choose_threshold(net: ReaderNet, images: torch.Tensor, present: torch.Tensor
 def horizontal_error(
     net: ReaderNet, rows: pd.DataFrame, camera: dict[str, Any], images: torch.Tensor
 ) -> float:
-    """The RMS horizontal centre error (m) of ``rows``' readings against their towers, blocks matched
-    by the Hungarian algorithm on centre distance, each reading lifted through its picture's view."""
+    """The reader's horizontal position error (m) on ``rows``, as a normal spread robust to blocks it
+    missed: 1.4826 times the median absolute x and y error of its blocks matched to the true ones by
+    the Hungarian algorithm on centre distance, each reading lifted through its picture's view. (The
+    RMS, 6.8 cm at the paper's size, is ruled by the missed blocks matched far away, and as the
+    observer's noise it made nearly every tower fall; the robust spread was 1.8 cm.)"""
     from scipy.optimize import linear_sum_assignment
 
     errors: list[np.ndarray] = []
@@ -467,7 +470,7 @@ def horizontal_error(
         errors.append((a[i] - b[j])[:, :2])
     if not errors:
         return 0.0
-    return float(np.sqrt(np.mean(np.concatenate(errors) ** 2)))
+    return float(1.4826 * np.median(np.abs(np.concatenate(errors))))
 
 
 def load_reader(path: str | Path) -> tuple[ReaderNet, dict[str, Any]]:
