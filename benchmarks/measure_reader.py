@@ -136,7 +136,6 @@ def main() -> None:
         },
         "reading": ev["reading"],
         "truth_judge": {"general": truth, "general_pooled": means(truth)},
-        "cross": None,
         "cross_note": "not measured: a reader trained on the simple groups alone (and one on the complex) "
         "is two more trainings of about an hour each on 2 cores",
         "best_epoch": ev["best_epoch"],
