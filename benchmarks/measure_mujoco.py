@@ -145,8 +145,8 @@ def pick_bins(index: pd.DataFrame, bins: str, seed: int, disagreed: set[str]) ->
 
 def fresh(sampler: str, per_group: int, seed: int) -> pd.DataFrame:
     """``per_group`` candidates of every group as generate samples them, labelled by Bullet."""
-    from teeter.data.dataset import margin_mm
     from teeter.physics.simulation import simulate
+    from teeter.physics.statics import analytic_judge
     from teeter.scene.samplers import get_sampler
     from teeter.scene.tower import GROUPS, block_rng
 
@@ -155,7 +155,8 @@ def fresh(sampler: str, per_group: int, seed: int) -> pd.DataFrame:
     for g in GROUPS:
         for k in range(per_group):
             scene = s.sample(g, block_rng(seed, g, k), s.params())
-            margin = margin_mm(scene)
+            m = analytic_judge(scene).margin
+            margin = 1000 * m if np.isfinite(m) else None
             rows.append(
                 {
                     "scene_id": f"{g.name}-{k:06d}",
