@@ -71,7 +71,7 @@ class Targets:
     fields: np.ndarray
     """N x slots x 6 (:data:`FIELDS`), zero where no block is."""
     present: np.ndarray
-    """N x slots bool: slot k holds a block (blocks fill the first slots, lowest first)."""
+    """N x slots bool: slot k holds a block (blocks fill the first slots, the top of the picture first)."""
     log_distance: np.ndarray
     """N: log of the eye-to-target distance (m) the picture was drawn from."""
 
@@ -390,9 +390,9 @@ class Reading:
     """What the reader read in one picture, in the camera's terms."""
 
     fields: np.ndarray
-    """k x 6 (:data:`FIELDS`) of the slots judged present, lowest in the picture first."""
+    """k x 6 (:data:`FIELDS`) of the blocks read, the top of the picture first."""
     presence: np.ndarray
-    """k: each kept slot's presence probability."""
+    """k: each block's heat at its peak (how sure the reader is it is there)."""
     distance: float
     """The camera distance the reader estimates (m)."""
 
