@@ -20,9 +20,9 @@ import argparse
 import json
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 
+from measure_reader import means  # noqa: E402  (the sibling script: one pooled summary for both)
 from teeter.base.files import atomic_write
 from teeter.data.datafolder import load_index
 from teeter.experiments.cells import cell
@@ -70,7 +70,6 @@ def main() -> None:
     out = json.loads(path.read_text())
     order = [g for g in out["general"] if g in cells]
     cells = {g: cells[g] for g in order}
-    cs = list(cells.values())
     out["geometry_learner_on_readings"] = {
         "note": "the ceiling ladder's geometry learner (GeometryConfig defaults, seed "
         f"{args.seed}) trained from scratch on the reader's readings of the training half, its epoch "
@@ -78,14 +77,7 @@ def main() -> None:
         "command": f"python benchmarks/measure_reader_geometry.py --run RUN --data DATA --json {args.json}",
         "training": run.record(),
         "general": cells,
-        "general_pooled": {
-            "mean_accuracy": float(np.mean([c["accuracy"] for c in cs])),
-            "mean_majority_accuracy": float(np.mean([c["majority_accuracy"] for c in cs])),
-            "mean_balanced_accuracy": float(np.mean([c["balanced_accuracy"] or 0.5 for c in cs])),
-            "above_constant": sum(c["vs_constant"]["b"] > c["vs_constant"]["c"] for c in cs),
-            "significantly_above": sum(c["vs_constant"]["verdict"] == "above" for c in cs),
-            "significantly_below": sum(c["vs_constant"]["verdict"] == "below" for c in cs),
-        },
+        "general_pooled": means(cells),
     }
     atomic_write(path, (json.dumps(out, indent=1) + "\n").encode())
     for g, c in cells.items():

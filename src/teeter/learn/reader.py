@@ -47,7 +47,7 @@ from teeter.learn.reader_config import READER, ReaderConfig
 from teeter.learn.trainconfig import TrainError
 from teeter.scene.camera import Camera
 from teeter.scene.readout import FIELDS, decode, encode, reader_camera, scene_view, settle
-from teeter.scene.tower import Block, Scene
+from teeter.scene.tower import Scene, scene_from_dict
 
 N_FIELDS = len(FIELDS)
 OUTPUTS = 1 + N_FIELDS
@@ -59,9 +59,16 @@ the threshold that reads the right block count most often on its validation shar
 
 
 def scene_of(text: str) -> Scene:
-    """A scene from the index's ``scene`` column (JSON text)."""
-    d = json.loads(text)
-    return Scene([Block(**b) for b in d["blocks"]], d.get("meta", {}))
+    """A scene from the index's ``scene`` column (JSON text, written by teeter, so not re-checked)."""
+    return scene_from_dict(json.loads(text), check=False)
+
+
+def lifted(text: str, reading: Reading, card_camera: dict[str, Any]) -> tuple[Scene, Scene]:
+    """(the true tower of an index ``scene`` text, ``reading`` of its picture lifted through the
+    camera that drew it and set down): what a reading is measured against in metres."""
+    truth = scene_of(text)
+    cam = scene_camera(truth, card_camera)
+    return truth, reading.scene(cam, scene_view(truth, cam))
 
 
 @dataclass(frozen=True)
@@ -454,20 +461,18 @@ def horizontal_error(
     missed: 1.4826 times the median absolute x and y error of its blocks matched to the true ones by
     the Hungarian algorithm on centre distance, each reading lifted through its picture's view. (The
     RMS, 6.8 cm at the paper's size, is ruled by the missed blocks matched far away, and as the
-    observer's noise it made nearly every tower fall; the robust spread was 1.8 cm.)"""
-    from scipy.optimize import linear_sum_assignment
+    observer's noise it made nearly every tower fall; the robust spread was 3.0 cm.)"""
+    from teeter.judge.readings import match_blocks
 
     errors: list[np.ndarray] = []
     for text, reading in zip(rows["scene"], read(net, images), strict=True):
-        truth = scene_of(text)
-        cam = scene_camera(truth, camera)
-        got = reading.scene(cam, scene_view(truth, cam))
+        truth, got = lifted(text, reading, camera)
         if not got.blocks:
             continue
-        a = np.array([b.position for b in truth.blocks])
-        b = np.array([b.position for b in got.blocks])
-        i, j = linear_sum_assignment(np.linalg.norm(a[:, None] - b[None], axis=-1))
-        errors.append((a[i] - b[j])[:, :2])
+        m = match_blocks(truth, got)
+        a = np.array([truth.blocks[t].position for t, _ in m.pairs])
+        b = np.array([got.blocks[r].position for _, r in m.pairs])
+        errors.append((a - b)[:, :2])
     if not errors:
         return 0.0
     return float(1.4826 * np.median(np.abs(np.concatenate(errors))))

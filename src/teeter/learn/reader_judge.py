@@ -9,7 +9,6 @@ eval.json, as :func:`teeter.learn.training.evaluate` does for the end-to-end net
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -22,13 +21,11 @@ from teeter.base.json_files import MadeBy, write_results
 from teeter.data.datafolder import load_card, load_index
 from teeter.judge.readings import JUDGES, judge_reading, match_blocks, reading_errors
 from teeter.judge.scoring import score_predictions
-from teeter.judge.visibility import scene_camera
 from teeter.learn.foldercache import load_images, select_rows
-from teeter.learn.reader import ReaderNet, Reading, load_reader, read
+from teeter.learn.reader import ReaderNet, Reading, lifted, load_reader, read
 from teeter.learn.trainconfig import TrainError
 from teeter.scene.camera import Camera
-from teeter.scene.readout import scene_view
-from teeter.scene.tower import scene_from_dict
+from teeter.scene.tower import Scene
 
 
 def judged(
@@ -36,7 +33,13 @@ def judged(
 ) -> float:
     """p_fall of one reading: the noisy observer with the reader's own error as its noise, with the
     reader's number of samples (``samples`` another)."""
-    scene = reading.scene(Camera(**info["camera"]))
+    return judged_scene(reading.scene(Camera(**info["camera"])), info, key, judge, samples)
+
+
+def judged_scene(
+    scene: Scene, info: dict[str, Any], key: str, judge: str = "statics", samples: int | None = None
+) -> float:
+    """p_fall of a read tower already lifted and set down (:meth:`Reading.scene`), as :func:`judged`."""
     if not scene.blocks:
         return 0.0
     sigma = float(info.get("sigma") or 0.0)
@@ -62,12 +65,13 @@ def judge_pictures(
     """``{"image", "p_fall", "falls", "n_blocks"}`` per picture (and ``blocks``, the scene file
     written under the folder ``blocks``, named for the picture's stem), as ``teeter predict`` prints."""
     rows = []
+    camera = Camera(**info["camera"])
     for path, reading in zip(paths, read(net, images), strict=True):
-        p = judged(reading, info, Path(path).stem, judge)
+        scene = reading.scene(camera)
+        p = judged_scene(scene, info, Path(path).stem, judge)
         row: dict[str, Any] = {"image": str(path), "p_fall": round(p, 6), "falls": bool(p >= 0.5)}
         row["n_blocks"] = len(reading.fields)
         if blocks is not None:
-            scene = reading.scene(Camera(**info["camera"]))
             target = Path(blocks) / f"{Path(path).stem}.scene.json"
             target.parent.mkdir(parents=True, exist_ok=True)
             atomic_write(target, (scene.to_json() + "\n").encode())
@@ -102,9 +106,7 @@ def evaluate_reader(
     readings = read(net, load_images(data, rows, info["size"]))
     matches = []
     for text, reading in zip(rows["scene"], readings, strict=True):
-        truth = scene_from_dict(json.loads(text), check=False)
-        cam = scene_camera(truth, card_camera)
-        matches.append(match_blocks(truth, reading.scene(cam, scene_view(truth, cam))))
+        matches.append(match_blocks(*lifted(text, reading, card_camera)))
     tasks = [(r, info, key, judge, samples) for r, key in zip(readings, rows["scene_id"], strict=True)]
     if workers > 1:
         from concurrent.futures import ProcessPoolExecutor
